@@ -1,0 +1,156 @@
+"""``CorridorFormationEnv``: the TorchRL ``EnvBase`` over the pure-torch simulator in ``envs``.
+
+Keys (TorchRL's multi-agent convention, group ``"agents"``, ``B = num_envs``, ``n = n_robots``):
+
+- ``("agents", "observation")`` ``[B, n, F]``: the configured features (SPEC §1);
+- ``("agents", "position")`` ``[B, n, 2]``: world positions, for the team's radius graph;
+- ``("agents", "action")`` ``[B, n, 2]``: commanded velocity, bounded by ``v_max`` per axis;
+- ``("next", "agents", "reward")`` ``[B, n, 1]``: the weighted sum of the reward terms;
+- ``("agents", "info", term)`` ``[B, n, 1]``: each unweighted reward term of the last step
+  (``progress``, ``goal``, ``robot_collision``, ``wall_collision``, ``gap``, ``spring``,
+  ``damper``) and the bool flags ``robot_collision_event``, ``wall_collision_event``, ``at_goal``;
+- root ``done`` / ``terminated`` / ``truncated`` ``[B, 1]``: terminated when every robot has
+  reached its goal, truncated at ``max_steps`` (kept apart so GAE bootstraps on truncation).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from envs.corridor import Corridor
+from envs.scenario import REWARD_TERMS, CorridorFormationSim
+
+FLAGS = ("robot_collision_event", "wall_collision_event", "at_goal")
+
+
+class CorridorFormationEnv(EnvBase):
+    """Batched TorchRL env of ``num_envs`` robot teams crossing corridors in formation.
+
+    Args:
+        num_envs: number of sub-envs (the env's batch size).
+        n_robots: team size, ``>= 2``.
+        formation: ``"circle"``, ``"wedge"``, ``"line"`` or explicit offsets ``[n, 2]``.
+        corridor: ``"narrowing"``, ``"bridge"``, ``"curved"``, ``"random"`` or a ``Corridor``.
+        device: where every tensor lives.
+        seed: seed of the simulator's generator; the same seed gives the same episodes.
+        **options: simulator options (``max_steps``, ``features``, ``n_rays``, ``reward={...}``,
+            ...; see :class:`envs.scenario.ScenarioConfig`). Unknown options raise ``ValueError``.
+
+    Example:
+        >>> from afor_trl import CorridorFormationEnv
+        >>> env = CorridorFormationEnv(num_envs=4, n_robots=5, formation="wedge", seed=0)
+        >>> td = env.rollout(3)
+        >>> td["next", "agents", "reward"].shape
+        torch.Size([4, 3, 5, 1])
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        n_robots: int = 5,
+        formation: str | torch.Tensor = "wedge",
+        corridor: str | Corridor = "narrowing",
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+        **options,
+    ) -> None:
+        self.sim = CorridorFormationSim(
+            num_envs, n_robots, formation, corridor, device=device, seed=seed, **options
+        )
+        super().__init__(batch_size=torch.Size([num_envs]), device=device)
+        self.n_robots = n_robots
+        self._make_specs()
+
+    def _make_specs(self) -> None:
+        B, n, dev = self.batch_size, self.n_robots, self.device
+        agent_shape = (*B, n)
+        flag = {k: Categorical(2, (*agent_shape, 1), dtype=torch.bool, device=dev) for k in FLAGS}
+        info = Composite(
+            {k: Unbounded((*agent_shape, 1), device=dev) for k in REWARD_TERMS},
+            **flag,
+            shape=agent_shape,
+            device=dev,
+        )
+        self.observation_spec = Composite(
+            agents=Composite(
+                observation=Unbounded((*agent_shape, self.sim.obs_dim), device=dev),
+                position=Unbounded((*agent_shape, 2), device=dev),
+                info=info,
+                shape=agent_shape,
+                device=dev,
+            ),
+            shape=B,
+            device=dev,
+        )
+        v = self.sim.cfg.v_max
+        self.action_spec = Composite(
+            agents=Composite(
+                action=Bounded(-v, v, (*agent_shape, 2), device=dev), shape=agent_shape, device=dev
+            ),
+            shape=B,
+            device=dev,
+        )
+        self.reward_spec = Composite(
+            agents=Composite(
+                reward=Unbounded((*agent_shape, 1), device=dev), shape=agent_shape, device=dev
+            ),
+            shape=B,
+            device=dev,
+        )
+        flag = Categorical(2, (*B, 1), dtype=torch.bool, device=dev)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=B, device=dev
+        )
+
+    def _agents_td(self, reward: torch.Tensor | None = None) -> TensorDict:
+        sim = self.sim
+        info = {k: t.unsqueeze(-1) for k, t in sim.reward_terms.items()}
+        info["robot_collision_event"] = sim.robot_collision.unsqueeze(-1)
+        info["wall_collision_event"] = sim.wall_collision.unsqueeze(-1)
+        info["at_goal"] = sim.reached.unsqueeze(-1)
+        agent_batch = (*self.batch_size, self.n_robots)
+        out = {
+            "observation": sim.observation(),
+            "position": sim.pos,
+            "info": TensorDict(info, batch_size=agent_batch, device=self.device),
+        }
+        if reward is not None:
+            out["reward"] = reward.unsqueeze(-1)
+        return TensorDict(out, batch_size=agent_batch, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self.batch_size)
+        self.sim.reset(mask)
+        false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        return TensorDict(
+            {
+                "agents": self._agents_td(),
+                "done": false,
+                "terminated": false.clone(),
+                "truncated": false.clone(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward, terminated, truncated = self.sim.step(tensordict.get(("agents", "action")))
+        terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
+        return TensorDict(
+            {
+                "agents": self._agents_td(reward),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.sim.seed(seed)
