@@ -458,7 +458,7 @@ class CorridorFormationSim:
         return (self.waypoint > 0) & (self.waypoint < self.waypoint_pos.shape[1])
 
     def _compute_rewards(self, pair_d2: Tensor) -> None:
-        cfg, rc, terms = self.cfg, self.cfg.reward, self.reward_terms
+        rc, terms = self.cfg.reward, self.reward_terms
         to_target = self.target() - self.pos
         unit = to_target / to_target.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         terms["progress"] = (self.vel * unit).sum(-1)
