@@ -1,0 +1,450 @@
+"""AFOR policy and value modules for any TorchRL multi-agent environment.
+
+The AFOR hierarchy (paper §III-B, SPEC §5), per robot ``i`` of a team of ``n``:
+
+- upper level: ``z_i = MLP(s_i)`` (four linear layers, each followed by ReLU), then one round of
+  message passing over the radius graph of the robot positions,
+  ``h_i = W z_i + Σ_{j∈N(i)} W (z_j − z_i)``;
+- lower level: ``a_i ~ φ(h_i)``, two linear layers with a ReLU between them that give the loc and
+  scale of a Gaussian squashed into the action bounds;
+- a critic ``V(h_i)`` on the same kind of embedding, either on its own trunk or sharing the
+  actor's.
+
+Every tensor follows TorchRL's multi-agent convention: a group sub-TensorDict (``"agents"``)
+whose entries are shaped ``[*batch, n_agents, F]``. The modules are vmap-safe (TorchRL's GAE runs
+the critic under :func:`torch.vmap`): no data-dependent Python branches, no ``.item()``, no
+in-place writes to inputs. Nothing depends on the team size, so a policy trained with ``n``
+robots runs on any other ``n``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+from torchrl.data import Bounded, Composite, TensorSpec
+from torchrl.envs import EnvBase
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+__all__ = [
+    "AGGREGATIONS",
+    "AFORMessagePassing",
+    "AFORTrunk",
+    "make_afor_actor_critic",
+    "radius_graph",
+]
+
+AGGREGATIONS = ("afor", "dgnn")
+"""``"afor"``: the paper's ``Σ_j W (z_j − z_i)``; ``"dgnn"``: ``Σ_j MLP(z_j − z_i)``
+(Blumenkamp et al., ICRA 2022)."""
+
+# The paper gives no layer widths (they are in its unpublished supplement).
+DEFAULT_ENCODER_CELLS = (128, 128, 128)
+DEFAULT_LATENT_DIM = 128
+DEFAULT_HEAD_CELLS = 128
+DEFAULT_MESSAGE_CELLS = 128
+POSITION_DIM = 2
+
+
+def _check_comm_radius(comm_radius: float) -> float:
+    comm_radius = float(comm_radius)
+    # `not >` also refuses NaN.
+    if not comm_radius > 0:
+        raise ValueError(f"comm_radius must be > 0 (inf: fully connected), got {comm_radius}")
+    return comm_radius
+
+
+def radius_graph(positions: Tensor, comm_radius: float) -> Tensor:
+    """Dense adjacency of the radius graph, without self-loops.
+
+    Args:
+        positions: ``[*batch, n, d]`` robot positions.
+        comm_radius: communication radius; ``float("inf")`` connects every pair.
+
+    Returns:
+        ``[*batch, n, n]`` bool, ``adjacency[..., i, j]`` is ``True`` iff
+        ``‖p_i − p_j‖ ≤ comm_radius`` and ``j ≠ i``.
+    """
+    comm_radius = _check_comm_radius(comm_radius)
+    offsets = positions.unsqueeze(-3) - positions.unsqueeze(-2)
+    # Squared distances: no sqrt, whose gradient is NaN on the zero diagonal.
+    within = offsets.pow(2).sum(-1) <= comm_radius**2
+    n = positions.shape[-2]
+    not_self = ~torch.eye(n, dtype=torch.bool, device=positions.device)
+    return within & not_self
+
+
+class AFORMessagePassing(nn.Module):
+    """One round of message passing over the radius graph of the robot positions.
+
+    ``aggregation="afor"`` (paper eq. 1)::
+
+        h_i = W z_i + Σ_{j∈N(i)} W (z_j − z_i) = W (z_i + (A z − deg ⊙ z)_i)
+
+    computed with one matmul by the adjacency ``A``, without an ``[n, n, F]`` tensor of
+    differences. ``aggregation="dgnn"`` (Blumenkamp et al. 2022)::
+
+        h_i = W z_i + Σ_{j∈N(i)} MLP(z_j − z_i)
+
+    which needs the ``[*batch, n, n, F]`` pairwise differences, masked by ``A``. ``W`` is a
+    bias-free linear map (the paper's "learnable weight matrix"); the message MLP has two linear
+    layers with a ReLU between them.
+
+    With ``normalize_by_degree=True`` the neighbour sum is divided by ``max(deg_i, 1)``, so the
+    scale of ``h_i`` does not grow with the number of neighbours. The default (``False``) is the
+    paper's plain sum.
+
+    Args:
+        in_features: size ``F`` of ``z_i``.
+        out_features: size of ``h_i``; defaults to ``in_features``.
+        comm_radius: radius of the graph, in position units; ``float("inf")`` connects all.
+        aggregation: one of :data:`AGGREGATIONS`.
+        normalize_by_degree: average instead of sum over neighbours.
+        message_cells: hidden width of the DGNN message MLP (unused by ``"afor"``).
+        device: where the parameters live.
+
+    Shapes:
+        ``forward(z [*batch, n, F], positions [*batch, n, d]) -> h [*batch, n, out_features]``.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int | None = None,
+        *,
+        comm_radius: float,
+        aggregation: str = "afor",
+        normalize_by_degree: bool = False,
+        message_cells: int = DEFAULT_MESSAGE_CELLS,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        if aggregation not in AGGREGATIONS:
+            raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
+        out_features = in_features if out_features is None else out_features
+        self.comm_radius = _check_comm_radius(comm_radius)
+        self.aggregation = aggregation
+        self.normalize_by_degree = normalize_by_degree
+        self.weight = nn.Linear(in_features, out_features, bias=False, device=device)
+        self.message = (
+            MLP(
+                in_features=in_features,
+                out_features=out_features,
+                depth=1,
+                num_cells=message_cells,
+                activation_class=nn.ReLU,
+                device=device,
+            )
+            if aggregation == "dgnn"
+            else None
+        )
+
+    def forward(self, z: Tensor, positions: Tensor) -> Tensor:
+        adjacency = radius_graph(positions, self.comm_radius).to(z.dtype)
+        degree = adjacency.sum(-1, keepdim=True)
+        # Dividing by max(deg, 1) leaves isolated robots (deg = 0, sum = 0) at h_i = W z_i.
+        inv_degree = 1.0 / degree.clamp_min(1.0) if self.normalize_by_degree else 1.0
+        if self.message is None:
+            neighbour_sum = adjacency @ z - degree * z
+            return self.weight(z + inv_degree * neighbour_sum)
+        differences = z.unsqueeze(-3) - z.unsqueeze(-2)  # [..., i, j, F] = z_j − z_i
+        messages = self.message(differences) * adjacency.unsqueeze(-1)
+        return self.weight(z) + inv_degree * messages.sum(-2)
+
+    def extra_repr(self) -> str:
+        return (
+            f"comm_radius={self.comm_radius}, aggregation={self.aggregation!r}, "
+            f"normalize_by_degree={self.normalize_by_degree}"
+        )
+
+
+class AFORTrunk(nn.Module):
+    """The AFOR upper level: per-robot encoder, then :class:`AFORMessagePassing`.
+
+    The encoder is a :class:`torchrl.modules.MLP` with ``len(encoder_cells) + 1`` linear layers
+    (four by default, as in the paper), each followed by ReLU, the last one included: the paper's
+    "four linear layers followed by ReLU activation", and ``W`` after it is linear anyway.
+
+    Positions come either from their own tensor (``forward(observation, position)``) or, with
+    ``position_slice``, from features of the observation (``forward(observation)``).
+
+    Args:
+        observation_dim: size ``F`` of a robot's observation ``s_i``.
+        comm_radius: radius of the communication graph.
+        position_slice: where the positions are in the observation; ``None``: passed separately.
+        encoder_cells: hidden widths of the encoder.
+        latent_dim: size of ``z_i`` and ``h_i``.
+        aggregation, normalize_by_degree, message_cells: see :class:`AFORMessagePassing`.
+        device: where the parameters live.
+
+    Shapes:
+        ``forward(observation [*batch, n, F], position [*batch, n, 2] | None)
+        -> h [*batch, n, latent_dim]``.
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        *,
+        comm_radius: float,
+        position_slice: slice | None = None,
+        encoder_cells: Sequence[int] = DEFAULT_ENCODER_CELLS,
+        latent_dim: int = DEFAULT_LATENT_DIM,
+        aggregation: str = "afor",
+        normalize_by_degree: bool = False,
+        message_cells: int = DEFAULT_MESSAGE_CELLS,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        if position_slice is not None:
+            selected = range(*position_slice.indices(observation_dim))
+            if len(selected) != POSITION_DIM:
+                raise ValueError(
+                    f"position_slice={position_slice} selects {len(selected)} of the "
+                    f"{observation_dim} observation features; positions need {POSITION_DIM}"
+                )
+        self.position_slice = position_slice
+        self.encoder = MLP(
+            in_features=observation_dim,
+            out_features=latent_dim,
+            num_cells=list(encoder_cells),
+            activation_class=nn.ReLU,
+            activate_last_layer=True,
+            device=device,
+        )
+        self.message_passing = AFORMessagePassing(
+            latent_dim,
+            comm_radius=comm_radius,
+            aggregation=aggregation,
+            normalize_by_degree=normalize_by_degree,
+            message_cells=message_cells,
+            device=device,
+        )
+
+    def forward(self, observation: Tensor, position: Tensor | None = None) -> Tensor:
+        if self.position_slice is not None:
+            position = observation[..., self.position_slice]
+        return self.message_passing(self.encoder(observation), position)
+
+
+def _sibling(key: NestedKey, name: str) -> NestedKey:
+    """The key ``name`` in the same group as ``key``: ``("agents", "obs") -> ("agents", name)``."""
+    if isinstance(key, str):
+        return name
+    return (*key[:-1], name)
+
+
+def _agent_spec(specs: Composite, key: NestedKey, what: str) -> TensorSpec:
+    """The leaf spec at ``key``, shaped ``[..., n_agents, F]``, or a ValueError naming the key."""
+    if key not in specs.keys(include_nested=True, leaves_only=True):
+        available = sorted(str(k) for k in specs.keys(include_nested=True, leaves_only=True))
+        raise ValueError(f"{what} key {key!r} is not in the specs; available: {available}")
+    spec = specs[key]
+    if len(spec.shape) < 2:
+        raise ValueError(
+            f"{what} spec {key!r} has shape {tuple(spec.shape)}; expected [..., n_agents, F]"
+        )
+    return spec
+
+
+def make_afor_actor_critic(
+    env_or_specs: EnvBase | Composite,
+    *,
+    comm_radius: float,
+    observation_key: NestedKey = ("agents", "observation"),
+    position_key: NestedKey = ("agents", "position"),
+    position_slice: slice | None = None,
+    action_key: NestedKey | None = None,
+    aggregation: str = "afor",
+    normalize_by_degree: bool = False,
+    shared_trunk: bool = False,
+    encoder_cells: Sequence[int] = DEFAULT_ENCODER_CELLS,
+    latent_dim: int = DEFAULT_LATENT_DIM,
+    head_cells: int = DEFAULT_HEAD_CELLS,
+    message_cells: int = DEFAULT_MESSAGE_CELLS,
+    device: torch.device | str | None = None,
+) -> tuple[ProbabilisticActor, TensorDictSequential]:
+    """Build the AFOR actor and critic for a TorchRL multi-agent env from its specs.
+
+    The actor is a :class:`~torchrl.modules.ProbabilisticActor`: :class:`AFORTrunk` →
+    ``φ`` (two linear layers, ReLU between) → :class:`~tensordict.nn.NormalParamExtractor` →
+    :class:`~torchrl.modules.TanhNormal` with the bounds of the action spec. The tanh squashing
+    keeps every sample inside the bounds with the exact log-probability (its Jacobian is
+    accounted for), where clipping a Normal would bias the PPO ratio at the bounds; it is also
+    what TorchRL's multi-agent MAPPO uses. ``TanhNormal`` has no closed-form entropy, so
+    :class:`~torchrl.objectives.ClipPPOLoss` estimates it by sampling. ``return_log_prob=True``
+    writes the log-probability that PPO needs next to the action.
+
+    The critic is a :class:`~tensordict.nn.TensorDictSequential` of a trunk and a
+    :class:`~torchrl.modules.ValueOperator` head (two linear layers, ReLU between) that writes
+    one value per robot, ``(*group, "state_value")`` shaped ``[*batch, n, 1]``.
+
+    With ``shared_trunk=True`` actor and critic hold the *same* trunk module (as
+    :class:`~torchrl.modules.ActorValueOperator` does): its parameters exist once,
+    ``ClipPPOLoss(actor, critic)`` lists them once in ``loss.parameters()`` and, by default,
+    trains them on the policy and the value loss together (the paper's "one PPO loss");
+    ``ClipPPOLoss(..., separate_losses=True)`` trains them on the policy loss only.
+
+    Values, rewards and dones are per robot, so GAE and the loss need the group's keys, as in
+    TorchRL's multi-agent MAPPO (expand the root done flags to ``[*batch, n, 1]`` first)::
+
+        loss.set_keys(reward=("agents", "reward"), value=("agents", "state_value"),
+                      done=("agents", "done"), terminated=("agents", "terminated"))
+
+    Args:
+        env_or_specs: a multi-agent :class:`~torchrl.envs.EnvBase` (its unbatched full
+            observation and action specs are used), or an unbatched :class:`Composite` holding
+            the observation (and position) and action entries.
+        comm_radius: radius of the communication graph, in position units (> 0; ``inf``:
+            fully connected).
+        observation_key: per-robot observation ``[*batch, n, F]``; its group (the key minus
+            its last element) also holds the intermediate and output keys.
+        position_key: per-robot positions ``[*batch, n, 2]``; unused when ``position_slice``
+            is given.
+        position_slice: take the positions from ``observation[..., position_slice]`` instead.
+        action_key: the action entry; defaults to ``env.action_key``, or
+            ``("agents", "action")`` for a Composite. Its spec must be :class:`Bounded`.
+        aggregation, normalize_by_degree, message_cells: see :class:`AFORMessagePassing`.
+        shared_trunk: one trunk for actor and critic.
+        encoder_cells, latent_dim: see :class:`AFORTrunk`.
+        head_cells: hidden width of the policy and value heads.
+        device: where the parameters live; defaults to the env's / specs' device.
+
+    Returns:
+        ``(actor, critic)``. The actor reads ``observation_key`` (and ``position_key``) and
+        writes ``(*group, "loc")`` and ``(*group, "scale")`` ``[*batch, n, A]`` (pre-tanh),
+        ``action_key`` ``[*batch, n, A]`` and its log-probability ``[*batch, n]`` (key in
+        ``actor.log_prob_keys``; ``("agents", "action_log_prob")`` for the default action key);
+        the critic writes ``(*group, "state_value")`` ``[*batch, n, 1]``. The embedding
+        ``h`` is passed inside each module and not written out.
+
+    Raises:
+        ValueError: a key missing from the specs, a spec not shaped ``[..., n_agents, F]``,
+            team sizes that disagree, positions that are not 2-D, an unbounded action spec, a
+            non-positive ``comm_radius`` or an unknown ``aggregation``.
+        TypeError: ``env_or_specs`` is neither an env nor a Composite.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded, Composite, Unbounded
+        >>> specs = Composite(
+        ...     agents=Composite(
+        ...         observation=Unbounded((3, 6)),
+        ...         action=Bounded(-1.0, 1.0, (3, 2)),
+        ...         shape=(3,),
+        ...     )
+        ... )
+        >>> actor, critic = make_afor_actor_critic(
+        ...     specs, comm_radius=1.0, position_slice=slice(0, 2), shared_trunk=True
+        ... )
+        >>> td = TensorDict({"agents": {"observation": torch.randn(4, 3, 6)}}, batch_size=[4])
+        >>> td = critic(actor(td))
+        >>> td["agents", "action"].shape, td["agents", "state_value"].shape
+        (torch.Size([4, 3, 2]), torch.Size([4, 3, 1]))
+        >>> bool(td["agents", "action"].abs().max() <= 1.0)
+        True
+
+        With an env, ``make_afor_actor_critic(env, comm_radius=1.0)`` reads the same entries
+        from ``env.full_observation_spec_unbatched`` and ``env.full_action_spec_unbatched``.
+    """
+    if isinstance(env_or_specs, EnvBase):
+        specs = env_or_specs.full_observation_spec_unbatched.clone()
+        specs.update(env_or_specs.full_action_spec_unbatched)
+        action_key = env_or_specs.action_key if action_key is None else action_key
+        device = env_or_specs.device if device is None else device
+    elif isinstance(env_or_specs, Composite):
+        specs = env_or_specs
+        action_key = ("agents", "action") if action_key is None else action_key
+        device = specs.device if device is None else device
+    else:
+        raise TypeError(
+            f"env_or_specs must be an EnvBase or a Composite, got {type(env_or_specs).__name__}"
+        )
+
+    observation_spec = _agent_spec(specs, observation_key, "observation")
+    n_agents, observation_dim = observation_spec.shape[-2:]
+    action_spec = _agent_spec(specs, action_key, "action")
+    if not isinstance(action_spec, Bounded):
+        raise ValueError(
+            f"action spec {action_key!r} is {type(action_spec).__name__}; TanhNormal needs a "
+            "Bounded spec"
+        )
+    entries = {"action": (action_key, action_spec)}
+    trunk_in_keys = [observation_key]
+    if position_slice is None:
+        position_spec = _agent_spec(specs, position_key, "position")
+        if position_spec.shape[-1] != POSITION_DIM:
+            raise ValueError(
+                f"position spec {position_key!r} has {position_spec.shape[-1]} features per "
+                f"robot; expected {POSITION_DIM}"
+            )
+        entries["position"] = (position_key, position_spec)
+        trunk_in_keys.append(position_key)
+    for what, (key, spec) in entries.items():
+        if spec.shape[-2] != n_agents:
+            raise ValueError(
+                f"{what} spec {key!r} is for {spec.shape[-2]} agents, observation "
+                f"{observation_key!r} for {n_agents}"
+            )
+
+    # An intermediate key only: both sequences below leave it out of their output.
+    embedding_key = _sibling(observation_key, "embedding")
+
+    def make_trunk() -> TensorDictModule:
+        trunk = AFORTrunk(
+            observation_dim,
+            comm_radius=comm_radius,
+            position_slice=position_slice,
+            encoder_cells=encoder_cells,
+            latent_dim=latent_dim,
+            aggregation=aggregation,
+            normalize_by_degree=normalize_by_degree,
+            message_cells=message_cells,
+            device=device,
+        )
+        return TensorDictModule(trunk, in_keys=trunk_in_keys, out_keys=[embedding_key])
+
+    def make_head(out_features: int) -> MLP:
+        return MLP(
+            in_features=latent_dim,
+            out_features=out_features,
+            depth=1,
+            num_cells=head_cells,
+            activation_class=nn.ReLU,
+            device=device,
+        )
+
+    actor_trunk = make_trunk()
+    critic_trunk = actor_trunk if shared_trunk else make_trunk()
+
+    loc_key, scale_key = _sibling(observation_key, "loc"), _sibling(observation_key, "scale")
+    action_dim = action_spec.shape[-1]
+    policy_head = TensorDictModule(
+        nn.Sequential(make_head(2 * action_dim), NormalParamExtractor()),
+        in_keys=[embedding_key],
+        out_keys=[loc_key, scale_key],
+    )
+    # The embedding stays out of the output: a rollout would otherwise store latent_dim floats
+    # per robot and step.
+    actor = ProbabilisticActor(
+        module=TensorDictSequential(
+            actor_trunk, policy_head, selected_out_keys=[loc_key, scale_key]
+        ),
+        in_keys=[loc_key, scale_key],
+        out_keys=[action_key],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={
+            "low": action_spec.space.low.to(device),
+            "high": action_spec.space.high.to(device),
+        },
+        return_log_prob=True,
+    )
+    value_key = _sibling(observation_key, "state_value")
+    value_head = ValueOperator(make_head(1), in_keys=[embedding_key], out_keys=[value_key])
+    critic = TensorDictSequential(critic_trunk, value_head, selected_out_keys=[value_key])
+    return actor, critic
