@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 
 import torch
@@ -201,7 +202,7 @@ class CorridorFormationSim:
 
     def seed(self, seed: int | None) -> int:
         """Seeds the sim's generator; returns the seed used."""
-        seed = int(torch.seed() % (2**31)) if seed is None else int(seed)
+        seed = int.from_bytes(os.urandom(4), "little") >> 1 if seed is None else int(seed)
         self.generator.manual_seed(seed)
         return seed
 
@@ -252,6 +253,14 @@ class CorridorFormationSim:
         for what, centre in (("start", self.start_centre), ("goal", self.goal_centre)):
             heading = self.start_heading if what == "start" else self.goal_heading
             pts = centre[:, None] + self._slots(heading)
+            world = self.corridor.world[:, None]
+            outside = (pts[..., 0] - r < world[..., 0]) | (pts[..., 0] + r > world[..., 1])
+            outside |= (pts[..., 1] - r < world[..., 2]) | (pts[..., 1] + r > world[..., 3])
+            if outside.any():
+                raise ValueError(
+                    f"the {what} formation does not fit inside the world box "
+                    f"{self.corridor.world[0].tolist()}: enlarge the world or shorten the corridor"
+                )
             dist, _ = self.corridor.wall_distance(pts)
             if (dist < r).any():
                 raise ValueError(
@@ -276,11 +285,11 @@ class CorridorFormationSim:
         Collinear or repeated vertices are skipped through ``next_waypoint``."""
         pts, tang = self.corridor.index(idx).waypoints()
         K = pts.shape[1]
-        if not hasattr(self, "waypoint_pos"):
+        if not hasattr(self, "_wp"):
             B = self.num_envs
-            self.waypoint_pos = torch.zeros(B, K, 2, device=self.device)
-            self.waypoint_dir = torch.zeros(B, K, 2, device=self.device)
-            self.next_waypoint = torch.zeros(B, K, dtype=torch.long, device=self.device)
+            self._wp = torch.zeros(2, K, B, device=self.device)
+            self._wd = torch.zeros(2, K, B, device=self.device)
+            self._wnext = torch.zeros(K, B, dtype=torch.long, device=self.device)
         turn = (tang[:, 1:] - tang[:, :-1]).norm(dim=-1) > 1e-4
         keep = torch.ones(pts.shape[:2], dtype=torch.bool, device=self.device)
         keep[:, 1:-1] = turn[:, :-1] | turn[:, 1:]
@@ -290,32 +299,109 @@ class CorridorFormationSim:
         marked = torch.where(keep, k, torch.full_like(k, K))
         after = torch.cat([marked[:, 1:], torch.full_like(marked[:, :1], K)], 1)
         nxt = after.flip(1).cummin(1).values.flip(1)
-        self.waypoint_pos[idx], self.waypoint_dir[idx], self.next_waypoint[idx] = pts, tang, nxt
+        self._wp[:, :, idx] = pts.permute(2, 1, 0)
+        self._wd[:, :, idx] = tang.permute(2, 1, 0)
+        self._wnext[:, idx] = nxt.t()
 
     def _alloc(self) -> None:
+        # Internal layout: sub-envs innermost ([2, n, B] for vectors, [n, B] for scalars), so
+        # that every batched op is a contiguous, vectorisable loop over B; the public [B, n, 2]
+        # attributes are views of these.
         B, n, dev = self.num_envs, self.n, self.device
-        self.pos = torch.zeros(B, n, 2, device=dev)
-        self.vel = torch.zeros(B, n, 2, device=dev)
-        self.goal = torch.zeros(B, n, 2, device=dev)
-        self.reached = torch.zeros(B, n, dtype=torch.bool, device=dev)
-        self.waypoint = torch.zeros(B, n, dtype=torch.long, device=dev)
+        self._p = torch.zeros(2, n, B, device=dev)
+        self._v = torch.zeros(2, n, B, device=dev)
+        self._g = torch.zeros(2, n, B, device=dev)
+        self._wall_vec = torch.zeros(2, n, B, device=dev)
+        self._wall_dist = torch.zeros(n, B, device=dev)
+        self._reached = torch.zeros(n, B, dtype=torch.bool, device=dev)
+        self._robot_hit = torch.zeros(n, B, dtype=torch.bool, device=dev)
+        self._wall_hit = torch.zeros(n, B, dtype=torch.bool, device=dev)
+        self._waypoint = torch.zeros(n, B, dtype=torch.long, device=dev)
+        self._reward = torch.zeros(n, B, device=dev)
+        self._terms = {k: torch.zeros(n, B, device=dev) for k in REWARD_TERMS}
         self.steps = torch.zeros(B, dtype=torch.long, device=dev)
-        self.wall_dist = torch.zeros(B, n, device=dev)
-        self.wall_vec = torch.zeros(B, n, 2, device=dev)
-        self.robot_collision = torch.zeros(B, n, dtype=torch.bool, device=dev)
-        self.wall_collision = torch.zeros(B, n, dtype=torch.bool, device=dev)
-        self.reward_terms = {k: torch.zeros(B, n, device=dev) for k in REWARD_TERMS}
-        self.reward = torch.zeros(B, n, device=dev)
-        self._eye = torch.eye(n, dtype=torch.bool, device=dev)
-        pair_mask = self.edges if self.cfg.reward.pairs == "edges" else ~self._eye
-        self._pair_w = pair_mask.float() / pair_mask.sum(-1, keepdim=True).clamp_min(1)
-        self._weights = self.cfg.reward.weights()
+        self._walls = WallTable(self.corridor.walls, n)
+        self._d = self.desired[:, :, None].expand(n, n, B).contiguous()
+        self._off = self.offsets.t()[:, :, None].expand(2, n, B).contiguous()
+        # Squared-distance offset that keeps a robot from clashing with itself.
+        self._self_pair = (torch.eye(n, device=dev) * 1e6)[:, :, None].expand(n, n, B).contiguous()
+        pair_mask = self.edges if self.cfg.reward.pairs == "edges" else ~torch.eye(n, dtype=bool)
+        pair_w = pair_mask.float() / pair_mask.sum(-1, keepdim=True).clamp_min(1)
+        self._pair_w = pair_w.to(dev)[:, :, None].expand(n, n, B).contiguous()
+        self._weights = {k: w for k, w in self.cfg.reward.weights().items() if w}
         self.obs_dim = sum(
             self.cfg.n_rays if f == "rays" else FEATURES[f] for f in self.cfg.features
         )
         if self.cfg.n_rays:
             ang = 2 * math.pi * torch.arange(self.cfg.n_rays, device=dev) / self.cfg.n_rays
             self._ray_dirs = torch.stack([ang.sin(), ang.cos()], -1)  # first ray points along +y
+
+    # ---------------------------------------------------------------------------------------
+    # public views, batch first
+
+    @property
+    def pos(self) -> Tensor:
+        """``[B, n, 2]`` robot positions."""
+        return self._p.permute(2, 1, 0)
+
+    @pos.setter
+    def pos(self, value: Tensor) -> None:
+        self._p = value.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
+        self._wall_dist, self._wall_vec = self._walls.distance(self._p)
+
+    @property
+    def vel(self) -> Tensor:
+        """``[B, n, 2]`` robot velocities (zero after a blocked move)."""
+        return self._v.permute(2, 1, 0)
+
+    @vel.setter
+    def vel(self, value: Tensor) -> None:
+        self._v = value.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
+
+    @property
+    def goal(self) -> Tensor:
+        """``[B, n, 2]`` each robot's goal (its template slot at the goal centre)."""
+        return self._g.permute(2, 1, 0)
+
+    @property
+    def wall_dist(self) -> Tensor:
+        """``[B, n]`` distance from each robot's centre to the nearest wall point."""
+        return self._wall_dist.t()
+
+    @property
+    def wall_vec(self) -> Tensor:
+        """``[B, n, 2]`` vector from each robot's centre to its nearest wall point."""
+        return self._wall_vec.permute(2, 1, 0)
+
+    @property
+    def reached(self) -> Tensor:
+        """``[B, n]`` robots that have come within the goal radius this episode."""
+        return self._reached.t()
+
+    @property
+    def robot_collision(self) -> Tensor:
+        """``[B, n]`` robots whose last move was blocked by a teammate."""
+        return self._robot_hit.t()
+
+    @property
+    def wall_collision(self) -> Tensor:
+        """``[B, n]`` robots whose last move was blocked by a wall."""
+        return self._wall_hit.t()
+
+    @property
+    def waypoint(self) -> Tensor:
+        """``[B, n]`` index of each robot's current waypoint (``K``: its goal)."""
+        return self._waypoint.t()
+
+    @property
+    def reward(self) -> Tensor:
+        """``[B, n]`` weighted reward of the last step."""
+        return self._reward.t()
+
+    @property
+    def reward_terms(self) -> dict[str, Tensor]:
+        """Unweighted reward terms of the last step, ``[B, n]`` each (SPEC §4)."""
+        return {k: t.t() for k, t in self._terms.items()}
 
     # ---------------------------------------------------------------------------------------
     # reset and step
@@ -345,32 +431,33 @@ class CorridorFormationSim:
             tangents = fresh.segment_tangents()
             self.start_heading[idx], self.goal_heading[idx] = tangents[:, 0], tangents[:, -1]
             self._set_waypoints(idx)
+            self._walls.update(idx, fresh.walls)
         j = self.cfg.start_jitter
         jitter = (2 * torch.rand(m, 1, 2, generator=self.generator, device=self.device) - 1) * j
         start = self.start_centre[idx, None] + self._slots(self.start_heading[idx]) + jitter
         goal = self.goal_centre[idx, None] + self._slots(self.goal_heading[idx])
         wall_dist, wall_vec = segment_distance(start, self.corridor.walls[idx])
-        # Out of place: tensors handed out by earlier steps (to a rollout) must keep their values.
+        # Out of place: tensors handed out by earlier steps (to a rollout) keep their values.
         self._assign(
             idx,
-            pos=start,
-            goal=goal,
-            vel=0.0,
-            reached=False,
-            waypoint=0,
+            _p=start.permute(2, 1, 0),
+            _g=goal.permute(2, 1, 0),
+            _v=0.0,
+            _wall_vec=wall_vec.permute(2, 1, 0),
+            _wall_dist=wall_dist.t(),
+            _reached=False,
+            _waypoint=0,
+            _robot_hit=False,
+            _wall_hit=False,
+            _reward=0.0,
             steps=0,
-            robot_collision=False,
-            wall_collision=False,
-            reward=0.0,
-            wall_dist=wall_dist,
-            wall_vec=wall_vec,
         )
-        self.reward_terms = {k: t.index_fill(0, idx, 0.0) for k, t in self.reward_terms.items()}
+        self._terms = {k: t.index_fill(-1, idx, 0.0) for k, t in self._terms.items()}
 
     def _assign(self, idx: Tensor, **values) -> None:
         for name, value in values.items():
             t = getattr(self, name).clone()
-            t[idx] = value
+            t[..., idx] = value
             setattr(self, name, t)
 
     def step(self, action: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -384,29 +471,30 @@ class CorridorFormationSim:
         cfg, B, n = self.cfg, self.num_envs, self.n
         if action.shape != (B, n, 2):
             raise ValueError(f"action must have shape [{B}, {n}, 2], got {tuple(action.shape)}")
-        if not torch.isfinite(action).all():
+        # One reduction instead of an elementwise check; the exact check only when it fails.
+        if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
             raise ValueError("action contains NaN or inf")
-        action = action.to(self.device, torch.float32)
-        v_cmd = action * (cfg.v_max / action.norm(dim=-1, keepdim=True).clamp_min(cfg.v_max))
-        dv = v_cmd - self.vel
+        a = action.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
+        speed = _norm(a)
+        v_cmd = a * (cfg.v_max / speed.clamp_min(cfg.v_max))
+        dv = v_cmd - self._v
         max_dv = cfg.a_max * cfg.dt
-        vel = self.vel + dv * (max_dv / dv.norm(dim=-1, keepdim=True).clamp_min(max_dv))
-        proposed = torch.addcmul(self.pos, vel, torch.full((), cfg.dt, device=self.device))
+        vel = torch.addcmul(self._v, dv, max_dv / _norm(dv).clamp_min(max_dv))
+        proposed = torch.add(self._p, vel, alpha=cfg.dt)
 
-        dist, vec = segment_distance(proposed, self.corridor.walls)
+        dist, vec = self._walls.distance(proposed)
         wall_hit = dist < cfg.radius
         moved, robot_hit, pair_d2 = self._resolve_robot_collisions(proposed, ~wall_hit)
 
-        m = moved.unsqueeze(-1)
-        self.pos = torch.where(m, proposed, self.pos)
-        self.vel = vel * m
-        self.wall_dist = torch.where(moved, dist, self.wall_dist)
-        self.wall_vec = torch.where(m, vec, self.wall_vec)
-        self.wall_collision, self.robot_collision = wall_hit, robot_hit
-        self._advance_waypoints()
-        self._compute_rewards(pair_d2)
-        self.steps += 1
-        terminated = self.reached.all(dim=-1)
+        self._p = torch.where(moved, proposed, self._p)
+        self._v = vel * moved
+        self._wall_dist = torch.where(moved, dist, self._wall_dist)
+        self._wall_vec = torch.where(moved, vec, self._wall_vec)
+        self._wall_hit, self._robot_hit = wall_hit, robot_hit
+        wp_dir = self._advance_waypoints()
+        self._compute_rewards(pair_d2, wp_dir)
+        self.steps = self.steps + 1
+        terminated = self._reached.all(dim=0)
         truncated = (self.steps >= cfg.max_steps) & ~terminated
         return self.reward, terminated, truncated
 
@@ -417,109 +505,119 @@ class CorridorFormationSim:
 
         A pair closer than ``2·radius`` after the moves blocks whichever of the two moved (both
         if both did); since the old positions were overlap-free, each round blocks at least one
-        robot, so at most ``n`` rounds end with no overlap. Returns ``(moved [B, n], blocked by
-        a robot [B, n], squared pair distances of the final positions [B, n, n])``.
+        robot, so at most ``n`` rounds end with no overlap. Returns ``(moved [n, B], blocked by
+        a robot [n, B], squared pair distances of the final positions [n, n, B])``.
         """
         limit = (2 * self.cfg.radius) ** 2
         blocked = torch.zeros_like(moving)
         for _ in range(self.n):
-            pos = torch.where(moving.unsqueeze(-1), proposed, self.pos)
-            diff = pos.unsqueeze(2) - pos.unsqueeze(1)
-            d2 = (diff * diff).sum(-1)
-            clash = (d2 < limit) & ~self._eye
-            hit = clash.any(-1) & moving
-            if not hit.any():
+            p = torch.where(moving, proposed, self._p)
+            dx = p[0, :, None] - p[0, None]
+            dy = p[1, :, None] - p[1, None]
+            d2 = torch.addcmul(dx * dx, dy, dy)
+            hit = ((d2 + self._self_pair) < limit).any(dim=1) & moving
+            if not bool(hit.any()):
                 break
             moving = moving & ~hit
-            blocked |= hit
+            blocked = blocked | hit
         return moving, blocked, d2
 
-    def _advance_waypoints(self) -> None:
+    def _advance_waypoints(self) -> Tensor:
         """A robot moves on to its next waypoint once it has crossed the current one's lateral
-        line; past the exit its waypoint is its own goal (index ``K``)."""
-        K = self.waypoint_pos.shape[1]
-        at_goal = self.waypoint >= K
-        k = self.waypoint.clamp(max=K - 1)
-        wp = self.waypoint_pos.gather(1, k.unsqueeze(-1).expand(-1, -1, 2))
-        wd = self.waypoint_dir.gather(1, k.unsqueeze(-1).expand(-1, -1, 2))
-        crossed = ((self.pos - wp) * wd).sum(-1) >= 0
-        nxt = self.next_waypoint.gather(1, k)
-        self.waypoint = torch.where(crossed & ~at_goal, nxt, self.waypoint)
+        line; past the exit its waypoint is its own goal (index ``K``). Returns the travel
+        direction at each robot's (previous) waypoint ``[2, n, B]``."""
+        K = self._wp.shape[1]
+        k = self._waypoint.clamp(max=K - 1)
+        wp = self._wp.gather(1, k.expand(2, -1, -1))
+        wd = self._wd.gather(1, k.expand(2, -1, -1))
+        rel = self._p - wp
+        crossed = torch.addcmul(rel[0] * wd[0], rel[1], wd[1]) >= 0
+        nxt = self._wnext.gather(0, k)
+        self._waypoint = torch.where(crossed & (self._waypoint < K), nxt, self._waypoint)
+        return wd
+
+    def _target(self) -> Tensor:
+        """``[2, n, B]`` each robot's current waypoint (its goal past the exit)."""
+        K = self._wp.shape[1]
+        k = self._waypoint.clamp(max=K - 1).expand(2, -1, -1)
+        return torch.where(self._waypoint >= K, self._g, self._wp.gather(1, k))
 
     def target(self) -> Tensor:
         """``[B, n, 2]`` each robot's current waypoint (its goal past the exit)."""
-        K = self.waypoint_pos.shape[1]
-        k = self.waypoint.clamp(max=K - 1).unsqueeze(-1).expand(-1, -1, 2)
-        wp = self.waypoint_pos.gather(1, k)
-        return torch.where((self.waypoint >= K).unsqueeze(-1), self.goal, wp)
+        return self._target().permute(2, 1, 0)
+
+    def _in_corridor(self) -> Tensor:
+        return (self._waypoint > 0) & (self._waypoint < self._wp.shape[1])
 
     def in_corridor(self) -> Tensor:
         """``[B, n]`` robots that have passed the entry and not yet the exit."""
-        return (self.waypoint > 0) & (self.waypoint < self.waypoint_pos.shape[1])
+        return self._in_corridor().t()
 
-    def _compute_rewards(self, pair_d2: Tensor) -> None:
-        rc, terms = self.cfg.reward, self.reward_terms
-        to_target = self.target() - self.pos
-        unit = to_target / to_target.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-        terms["progress"] = (self.vel * unit).sum(-1)
-        near = (self.goal - self.pos).norm(dim=-1) <= rc.goal_radius
-        first = near & ~self.reached
-        self.reached = self.reached | near
+    def _compute_rewards(self, pair_d2: Tensor, wp_dir: Tensor) -> None:
+        rc, terms = self.cfg.reward, {}
+        to_target = self._target() - self._p
+        terms["progress"] = _dot(self._v, to_target) / _norm(to_target).clamp_min(1e-6)
+        to_goal = self._g - self._p
+        near = _dot(to_goal, to_goal) <= rc.goal_radius**2
+        first = near & ~self._reached
+        self._reached = self._reached | near
         terms["goal"] = first.float()
-        terms["robot_collision"] = -self.robot_collision.float()
-        terms["wall_collision"] = -self.wall_collision.float()
-        terms["gap"] = self._gap_term()
-        pair_dist = pair_d2.clamp_min(0).sqrt()
-        terms["spring"] = -((self.desired - pair_dist).abs() * self._pair_w).sum(-1)
-        dq = self.vel.unsqueeze(2) - self.vel.unsqueeze(1)
-        terms["damper"] = -((dq * dq).sum(-1).clamp_min(1e-12).sqrt() * self._pair_w).sum(-1)
-        reward = torch.zeros_like(self.reward)
+        terms["robot_collision"] = -self._robot_hit.float()
+        terms["wall_collision"] = -self._wall_hit.float()
+        terms["gap"] = self._gap_term(wp_dir)
+        pair_dist = pair_d2.sqrt()
+        terms["spring"] = -((self._d - pair_dist).abs_() * self._pair_w).sum(1)
+        dqx = self._v[0, :, None] - self._v[0, None]
+        dqy = self._v[1, :, None] - self._v[1, None]
+        dq = torch.addcmul(dqx * dqx, dqy, dqy).add_(1e-12).sqrt_()
+        terms["damper"] = -(dq * self._pair_w).sum(1)
+        reward = torch.zeros_like(self._reward)
         for name, w in self._weights.items():
-            if w:
-                reward.add_(terms[name], alpha=w)
-        self.reward = reward
+            reward.add_(terms[name], alpha=w)
+        self._terms, self._reward = terms, reward
 
-    def _gap_term(self) -> Tensor:
-        """``−|d_i − (r + gap_target)|`` for the two outermost robots (along the lateral axis
-        of the corridor at the team centroid) while they are in the corridor."""
-        centroid = self.pos.mean(dim=1, keepdim=True)
-        _, _, lateral, _ = self.corridor.project(centroid)
-        lat = (self.pos * lateral).sum(-1)
-        outer = torch.zeros_like(self.reached)
-        outer.scatter_(1, lat.argmax(-1, keepdim=True), True)
-        outer.scatter_(1, lat.argmin(-1, keepdim=True), True)
+    def _gap_term(self, wp_dir: Tensor) -> Tensor:
+        """``−|d_i − (r + gap_target)|`` for the two outermost robots while they are in the
+        corridor. Outermost is along the lateral axis, the normal of the team's mean travel
+        direction at its waypoints (the x axis in a straight corridor)."""
+        heading = wp_dir.mean(dim=1)  # [2, B]
+        lat = heading[1] * self._p[0] - heading[0] * self._p[1]  # right-hand lateral coordinate
+        outer = (lat == lat.amax(0)) | (lat == lat.amin(0))
         target = self.cfg.radius + self.cfg.reward.gap_target
-        return -(self.wall_dist - target).abs() * (outer & self.in_corridor())
+        return -(self._wall_dist - target).abs() * (outer & self._in_corridor())
 
     # ---------------------------------------------------------------------------------------
     # observations
 
     def observation(self) -> Tensor:
         """``[B, n, obs_dim]`` the configured features, concatenated in ``cfg.features`` order."""
-        parts = [self._feature(f) for f in self.cfg.features]
-        return torch.cat(parts, dim=-1)
+        cols: list[Tensor] = []
+        for f in self.cfg.features:
+            cols.extend(self._feature(f))
+        return torch.stack(cols, dim=-1).transpose(0, 1).contiguous()
 
-    def _feature(self, name: str) -> Tensor:
+    def _feature(self, name: str) -> list[Tensor] | Tensor:
+        """The ``[n, B]`` columns of feature ``name``."""
         if name == "position":
-            return self.pos
+            return self._p.unbind(0)
         if name == "velocity":
-            return self.vel
+            return self._v.unbind(0)
         if name == "goal":
-            return self.goal
+            return self._g.unbind(0)
         if name == "goal_relative":
-            return self.goal - self.pos
+            return (self._g - self._p).unbind(0)
         if name == "wall_distance":
-            return self.wall_dist.unsqueeze(-1)
+            return [self._wall_dist]
         if name == "wall_vector":
-            return self.wall_vec
+            return self._wall_vec.unbind(0)
         if name == "waypoint_direction":
-            d = self.target() - self.pos
-            return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+            d = self._target() - self._p
+            return (d / _norm(d).clamp_min(1e-6)).unbind(0)
         if name == "slot_offset":
-            return self.offsets.expand(self.num_envs, -1, -1)
+            return self._off.unbind(0)
         if name == "in_corridor":
-            return self.in_corridor().float().unsqueeze(-1)
-        return self.ray_distances()
+            return [self._in_corridor().float()]
+        return self.ray_distances().permute(2, 1, 0).unbind(0)
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,
@@ -536,3 +634,64 @@ class CorridorFormationSim:
         hit = (denom.abs() > 1e-9) & (t >= 0) & (s >= 0) & (s <= 1)
         t = torch.where(hit, t, torch.full_like(t, self.cfg.ray_range))
         return t.min(dim=-1).values.clamp(max=self.cfg.ray_range)
+
+
+def _norm(v: Tensor) -> Tensor:
+    """Euclidean norm over the leading component axis of ``[2, ...]``."""
+    return torch.addcmul(v[0] * v[0], v[1], v[1]).sqrt_()
+
+
+def _dot(a: Tensor, b: Tensor) -> Tensor:
+    return torch.addcmul(a[0] * b[0], a[1], b[1])
+
+
+class WallTable:
+    """Wall segments laid out for the hot path (SPEC §1 distances, exactly).
+
+    Per sub-env, each segment ``a + t·e`` (``t`` in [0, 1]) is stored as ``[S, 1, B]`` tables,
+    sub-envs innermost, so that the distance from ``[2, n, B]`` points to every segment is a
+    dozen contiguous elementwise passes over one reused ``[S, n, B]`` buffer. The nearest
+    segment is found with a single integer ``amin``: the squared distance's bit pattern (order
+    preserving for floats >= 0) with its lowest bits replaced by the segment index. Distance
+    and vector are then recomputed exactly for that one segment.
+    """
+
+    def __init__(self, walls: Tensor, n: int) -> None:
+        B, S = walls.shape[:2]
+        dev = walls.device
+        self._bits = max(1, (S - 1).bit_length())
+        self._table = torch.empty(5, S, 1, B, device=dev)  # ax, ay, ex, ey, -1/|e|^2
+        self._proj = torch.empty(3, S, 1, B, device=dev)  # ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2
+        self._index = torch.arange(S, dtype=torch.int32, device=dev)[:, None, None]
+        self._buf = torch.empty(3, S, n, B, device=dev)
+        self.update(torch.arange(B, device=dev), walls)
+
+    def update(self, idx: Tensor, walls: Tensor) -> None:
+        """Replaces the walls of sub-envs ``idx`` with ``walls`` ``[len(idx), S, 2, 2]``."""
+        a = walls[:, :, 0].permute(2, 1, 0).unsqueeze(2)  # [2, S, 1, m]
+        e = (walls[:, :, 1] - walls[:, :, 0]).permute(2, 1, 0).unsqueeze(2)
+        inv = 1.0 / (e[0] * e[0] + e[1] * e[1]).clamp_min(1e-12)
+        self._table[..., idx] = torch.cat([a, e, -inv[None]])
+        self._proj[..., idx] = torch.stack(
+            [e[0] * inv, e[1] * inv, -(a[0] * e[0] + a[1] * e[1]) * inv]
+        )
+
+    def distance(self, p: Tensor) -> tuple[Tensor, Tensor]:
+        """Nearest-wall distance ``[n, B]`` and vector to the nearest wall point ``[2, n, B]``
+        for points ``p`` ``[2, n, B]``."""
+        px, py = p[0], p[1]
+        ax, ay, ex, ey, _ = self._table.unbind(0)
+        fx, fy, c = self._proj.unbind(0)
+        t, dx, dy = self._buf.unbind(0)
+        torch.addcmul(c, fx, px, out=t).addcmul_(fy, py).clamp_(0.0, 1.0)  # along each segment
+        torch.sub(ax, px, out=dx).addcmul_(t, ex)  # point -> nearest point of each segment
+        torch.sub(ay, py, out=dy).addcmul_(t, ey)
+        d2 = torch.mul(dx, dx, out=t).addcmul_(dy, dy)
+        key = d2.view(torch.int32).bitwise_right_shift_(self._bits).bitwise_left_shift_(self._bits)
+        k = key.bitwise_or_(self._index).amin(dim=0).bitwise_and_((1 << self._bits) - 1)
+        S, _, n, B = self._buf.shape[1], None, p.shape[1], p.shape[2]
+        seg = self._table.expand(5, S, n, B).gather(1, k.long().expand(5, 1, n, B)).squeeze(1)
+        rx, ry = seg[0] - px, seg[1] - py
+        tk = torch.addcmul(rx * seg[2], ry, seg[3]).mul_(seg[4]).clamp_(0.0, 1.0)
+        vec = torch.stack([rx.addcmul_(tk, seg[2]), ry.addcmul_(tk, seg[3])])
+        return torch.addcmul(vec[0] * vec[0], vec[1], vec[1]).sqrt_(), vec
