@@ -325,6 +325,8 @@ class CorridorFormationSim:
         self._off = self.offsets.t()[:, :, None].expand(2, n, B).contiguous()
         # Squared-distance offset that keeps a robot from clashing with itself.
         self._self_pair = (torch.eye(n, device=dev) * 1e6)[:, :, None].expand(n, n, B).contiguous()
+        self._clash2 = (2 * self.cfg.radius) ** 2
+        self._cache: dict[str, Tensor] = {}
         pair_mask = self.edges if self.cfg.reward.pairs == "edges" else ~torch.eye(n, dtype=bool)
         pair_w = pair_mask.float() / pair_mask.sum(-1, keepdim=True).clamp_min(1)
         self._pair_w = pair_w.to(dev)[:, :, None].expand(n, n, B).contiguous()
@@ -348,6 +350,7 @@ class CorridorFormationSim:
     def pos(self, value: Tensor) -> None:
         self._p = value.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
         self._wall_dist, self._wall_vec = self._walls.distance(self._p)
+        self._cache = {}
 
     @property
     def vel(self) -> Tensor:
@@ -453,6 +456,7 @@ class CorridorFormationSim:
             steps=0,
         )
         self._terms = {k: t.index_fill(-1, idx, 0.0) for k, t in self._terms.items()}
+        self._cache = {}
 
     def _assign(self, idx: Tensor, **values) -> None:
         for name, value in values.items():
@@ -475,11 +479,10 @@ class CorridorFormationSim:
         if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
             raise ValueError("action contains NaN or inf")
         a = action.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
-        speed = _norm(a)
-        v_cmd = a * (cfg.v_max / speed.clamp_min(cfg.v_max))
-        dv = v_cmd - self._v
+        v_cmd = a.mul_(_clip_scale(a, cfg.v_max))
+        dv = v_cmd.sub_(self._v)
         max_dv = cfg.a_max * cfg.dt
-        vel = torch.addcmul(self._v, dv, max_dv / _norm(dv).clamp_min(max_dv))
+        vel = torch.addcmul(self._v, dv, _clip_scale(dv, max_dv))
         proposed = torch.add(self._p, vel, alpha=cfg.dt)
 
         dist, vec = self._walls.distance(proposed)
@@ -487,16 +490,24 @@ class CorridorFormationSim:
         moved, robot_hit, pair_d2 = self._resolve_robot_collisions(proposed, ~wall_hit)
 
         self._p = torch.where(moved, proposed, self._p)
-        self._v = vel * moved
+        self._v = vel.mul_(moved)
         self._wall_dist = torch.where(moved, dist, self._wall_dist)
         self._wall_vec = torch.where(moved, vec, self._wall_vec)
         self._wall_hit, self._robot_hit = wall_hit, robot_hit
+        self._cache = {}
         wp_dir = self._advance_waypoints()
         self._compute_rewards(pair_d2, wp_dir)
         self.steps = self.steps + 1
         terminated = self._reached.all(dim=0)
         truncated = (self.steps >= cfg.max_steps) & ~terminated
         return self.reward, terminated, truncated
+
+    @staticmethod
+    def _pair_d2(p: Tensor) -> Tensor:
+        """``[n, n, B]`` squared distances between the robots at ``p`` ``[2, n, B]``."""
+        diff = p.unsqueeze(2) - p.unsqueeze(1)
+        diff.mul_(diff)
+        return diff[0] + diff[1]
 
     def _resolve_robot_collisions(
         self, proposed: Tensor, moving: Tensor
@@ -508,19 +519,15 @@ class CorridorFormationSim:
         robot, so at most ``n`` rounds end with no overlap. Returns ``(moved [n, B], blocked by
         a robot [n, B], squared pair distances of the final positions [n, n, B])``.
         """
-        limit = (2 * self.cfg.radius) ** 2
-        blocked = torch.zeros_like(moving)
+        moved, blocked = moving, torch.zeros_like(moving)
         for _ in range(self.n):
-            p = torch.where(moving, proposed, self._p)
-            dx = p[0, :, None] - p[0, None]
-            dy = p[1, :, None] - p[1, None]
-            d2 = torch.addcmul(dx * dx, dy, dy)
-            hit = ((d2 + self._self_pair) < limit).any(dim=1) & moving
+            d2 = self._pair_d2(torch.where(moved, proposed, self._p))
+            hit = (d2 + self._self_pair).amin(dim=1).lt(self._clash2).logical_and_(moved)
             if not bool(hit.any()):
                 break
-            moving = moving & ~hit
+            moved = moved & ~hit
             blocked = blocked | hit
-        return moving, blocked, d2
+        return moved, blocked, d2
 
     def _advance_waypoints(self) -> Tensor:
         """A robot moves on to its next waypoint once it has crossed the current one's lateral
@@ -528,10 +535,9 @@ class CorridorFormationSim:
         direction at each robot's (previous) waypoint ``[2, n, B]``."""
         K = self._wp.shape[1]
         k = self._waypoint.clamp(max=K - 1)
-        wp = self._wp.gather(1, k.expand(2, -1, -1))
-        wd = self._wd.gather(1, k.expand(2, -1, -1))
-        rel = self._p - wp
-        crossed = torch.addcmul(rel[0] * wd[0], rel[1], wd[1]) >= 0
+        kk = k.expand(2, -1, -1)
+        wp, wd = self._wp.gather(1, kk), self._wd.gather(1, kk)
+        crossed = _dot(self._p - wp, wd) >= 0
         nxt = self._wnext.gather(0, k)
         self._waypoint = torch.where(crossed & (self._waypoint < K), nxt, self._waypoint)
         return wd
@@ -553,38 +559,47 @@ class CorridorFormationSim:
         """``[B, n]`` robots that have passed the entry and not yet the exit."""
         return self._in_corridor().t()
 
+    def _to_target_unit(self) -> Tensor:
+        """``[2, n, B]`` unit vector from each robot to its current waypoint (cached per step:
+        the progress reward and the ``waypoint_direction`` feature share it)."""
+        if "to_target" not in self._cache:
+            d = self._target() - self._p
+            self._cache["to_target"] = d.mul_(_dot(d, d).clamp_min_(1e-12).rsqrt_())
+        return self._cache["to_target"]
+
     def _compute_rewards(self, pair_d2: Tensor, wp_dir: Tensor) -> None:
-        rc, terms = self.cfg.reward, {}
-        to_target = self._target() - self._p
-        terms["progress"] = _dot(self._v, to_target) / _norm(to_target).clamp_min(1e-6)
+        rc, w = self.cfg.reward, self._weights
+        terms = dict.fromkeys(REWARD_TERMS)
+        terms["progress"] = _dot(self._v, self._to_target_unit())
         to_goal = self._g - self._p
         near = _dot(to_goal, to_goal) <= rc.goal_radius**2
         first = near & ~self._reached
         self._reached = self._reached | near
         terms["goal"] = first.float()
-        terms["robot_collision"] = -self._robot_hit.float()
-        terms["wall_collision"] = -self._wall_hit.float()
+        terms["robot_collision"] = self._robot_hit.float().neg_()
+        terms["wall_collision"] = self._wall_hit.float().neg_()
         terms["gap"] = self._gap_term(wp_dir)
-        pair_dist = pair_d2.sqrt()
-        terms["spring"] = -((self._d - pair_dist).abs_() * self._pair_w).sum(1)
-        dqx = self._v[0, :, None] - self._v[0, None]
-        dqy = self._v[1, :, None] - self._v[1, None]
-        dq = torch.addcmul(dqx * dqx, dqy, dqy).add_(1e-12).sqrt_()
-        terms["damper"] = -(dq * self._pair_w).sum(1)
+        spring = (pair_d2.sqrt() - self._d).abs_().mul_(self._pair_w)
+        terms["spring"] = spring.sum(dim=1).neg_()
+        if "damper" in w:
+            dq2 = self._pair_d2(self._v).add_(1e-12).sqrt_().mul_(self._pair_w)
+            terms["damper"] = dq2.sum(dim=1).neg_()
+        else:
+            terms["damper"] = torch.zeros_like(self._reward)
         reward = torch.zeros_like(self._reward)
-        for name, w in self._weights.items():
-            reward.add_(terms[name], alpha=w)
+        for name, weight in w.items():
+            reward.add_(terms[name], alpha=weight)
         self._terms, self._reward = terms, reward
 
     def _gap_term(self, wp_dir: Tensor) -> Tensor:
         """``−|d_i − (r + gap_target)|`` for the two outermost robots while they are in the
         corridor. Outermost is along the lateral axis, the normal of the team's mean travel
         direction at its waypoints (the x axis in a straight corridor)."""
-        heading = wp_dir.mean(dim=1)  # [2, B]
+        heading = wp_dir.sum(dim=1)  # [2, B]; only its direction matters
         lat = heading[1] * self._p[0] - heading[0] * self._p[1]  # right-hand lateral coordinate
         outer = (lat == lat.amax(0)) | (lat == lat.amin(0))
         target = self.cfg.radius + self.cfg.reward.gap_target
-        return -(self._wall_dist - target).abs() * (outer & self._in_corridor())
+        return (self._wall_dist - target).abs_().neg_().mul_(outer & self._in_corridor())
 
     # ---------------------------------------------------------------------------------------
     # observations
@@ -611,8 +626,7 @@ class CorridorFormationSim:
         if name == "wall_vector":
             return self._wall_vec.unbind(0)
         if name == "waypoint_direction":
-            d = self._target() - self._p
-            return (d / _norm(d).clamp_min(1e-6)).unbind(0)
+            return self._to_target_unit().unbind(0)
         if name == "slot_offset":
             return self._off.unbind(0)
         if name == "in_corridor":
@@ -636,13 +650,15 @@ class CorridorFormationSim:
         return t.min(dim=-1).values.clamp(max=self.cfg.ray_range)
 
 
-def _norm(v: Tensor) -> Tensor:
-    """Euclidean norm over the leading component axis of ``[2, ...]``."""
-    return torch.addcmul(v[0] * v[0], v[1], v[1]).sqrt_()
+def _clip_scale(v: Tensor, limit: float) -> Tensor:
+    """``min(1, limit / |v|)`` over the leading component axis of ``[2, ...]``: the factor that
+    clips ``v`` to norm ``limit``."""
+    return _dot(v, v).clamp_min_(limit * limit).rsqrt_().mul_(limit)
 
 
 def _dot(a: Tensor, b: Tensor) -> Tensor:
-    return torch.addcmul(a[0] * b[0], a[1], b[1])
+    """Dot product over the leading component axis of ``[2, ...]``."""
+    return (a * b).sum(dim=0)
 
 
 class WallTable:
@@ -650,20 +666,23 @@ class WallTable:
 
     Per sub-env, each segment ``a + t·e`` (``t`` in [0, 1]) is stored as ``[S, 1, B]`` tables,
     sub-envs innermost, so that the distance from ``[2, n, B]`` points to every segment is a
-    dozen contiguous elementwise passes over one reused ``[S, n, B]`` buffer. The nearest
-    segment is found with a single integer ``amin``: the squared distance's bit pattern (order
-    preserving for floats >= 0) with its lowest bits replaced by the segment index. Distance
-    and vector are then recomputed exactly for that one segment.
+    dozen contiguous elementwise passes over reused ``[S, n, B]`` buffers. The nearest segment
+    is found with a single integer ``amin``: the squared distance's bit pattern (order
+    preserving for floats >= 0) with its lowest bits replaced by the segment index; the vector
+    to the nearest point is then gathered for that segment and the distance is its norm.
     """
 
     def __init__(self, walls: Tensor, n: int) -> None:
         B, S = walls.shape[:2]
         dev = walls.device
         self._bits = max(1, (S - 1).bit_length())
-        self._table = torch.empty(5, S, 1, B, device=dev)  # ax, ay, ex, ey, -1/|e|^2
+        self._a = torch.empty(2, S, 1, B, device=dev)
+        self._e = torch.empty(2, S, 1, B, device=dev)
         self._proj = torch.empty(3, S, 1, B, device=dev)  # ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2
         self._index = torch.arange(S, dtype=torch.int32, device=dev)[:, None, None]
-        self._buf = torch.empty(3, S, n, B, device=dev)
+        self._t = torch.empty(S, n, B, device=dev)
+        self._d = torch.empty(2, S, n, B, device=dev)  # point -> nearest point of each segment
+        self._key = self._t.view(torch.int32)
         self.update(torch.arange(B, device=dev), walls)
 
     def update(self, idx: Tensor, walls: Tensor) -> None:
@@ -671,27 +690,28 @@ class WallTable:
         a = walls[:, :, 0].permute(2, 1, 0).unsqueeze(2)  # [2, S, 1, m]
         e = (walls[:, :, 1] - walls[:, :, 0]).permute(2, 1, 0).unsqueeze(2)
         inv = 1.0 / (e[0] * e[0] + e[1] * e[1]).clamp_min(1e-12)
-        self._table[..., idx] = torch.cat([a, e, -inv[None]])
+        self._a[..., idx] = a
+        self._e[..., idx] = e
         self._proj[..., idx] = torch.stack(
             [e[0] * inv, e[1] * inv, -(a[0] * e[0] + a[1] * e[1]) * inv]
         )
+        # Python-level views, made once: the hot path then issues no indexing calls.
+        self._ax, self._ay = self._a.unbind(0)
+        self._ex, self._ey = self._e.unbind(0)
+        self._fx, self._fy, self._c = self._proj.unbind(0)
+        self._dx, self._dy = self._d.unbind(0)
 
     def distance(self, p: Tensor) -> tuple[Tensor, Tensor]:
         """Nearest-wall distance ``[n, B]`` and vector to the nearest wall point ``[2, n, B]``
         for points ``p`` ``[2, n, B]``."""
-        px, py = p[0], p[1]
-        ax, ay, ex, ey, _ = self._table.unbind(0)
-        fx, fy, c = self._proj.unbind(0)
-        t, dx, dy = self._buf.unbind(0)
-        torch.addcmul(c, fx, px, out=t).addcmul_(fy, py).clamp_(0.0, 1.0)  # along each segment
-        torch.sub(ax, px, out=dx).addcmul_(t, ex)  # point -> nearest point of each segment
-        torch.sub(ay, py, out=dy).addcmul_(t, ey)
-        d2 = torch.mul(dx, dx, out=t).addcmul_(dy, dy)
-        key = d2.view(torch.int32).bitwise_right_shift_(self._bits).bitwise_left_shift_(self._bits)
-        k = key.bitwise_or_(self._index).amin(dim=0).bitwise_and_((1 << self._bits) - 1)
-        S, _, n, B = self._buf.shape[1], None, p.shape[1], p.shape[2]
-        seg = self._table.expand(5, S, n, B).gather(1, k.long().expand(5, 1, n, B)).squeeze(1)
-        rx, ry = seg[0] - px, seg[1] - py
-        tk = torch.addcmul(rx * seg[2], ry, seg[3]).mul_(seg[4]).clamp_(0.0, 1.0)
-        vec = torch.stack([rx.addcmul_(tk, seg[2]), ry.addcmul_(tk, seg[3])])
-        return torch.addcmul(vec[0] * vec[0], vec[1], vec[1]).sqrt_(), vec
+        px, py = p.unbind(0)
+        t, dx, dy = self._t, self._dx, self._dy
+        torch.addcmul(self._c, self._fx, px, out=t).addcmul_(self._fy, py).clamp_(0.0, 1.0)
+        torch.sub(self._ax, px, out=dx).addcmul_(t, self._ex)
+        torch.sub(self._ay, py, out=dy).addcmul_(t, self._ey)
+        torch.mul(dx, dx, out=t).addcmul_(dy, dy)
+        bits = self._bits
+        key = self._key.bitwise_and_(~((1 << bits) - 1)).bitwise_or_(self._index)
+        k = key.amin(dim=0).bitwise_and_((1 << bits) - 1).long()
+        vec = self._d.gather(1, k.expand(2, 1, *k.shape)).squeeze(1)
+        return _dot(vec, vec).sqrt_(), vec
