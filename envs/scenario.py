@@ -606,32 +606,30 @@ class CorridorFormationSim:
 
     def observation(self) -> Tensor:
         """``[B, n, obs_dim]`` the configured features, concatenated in ``cfg.features`` order."""
-        cols: list[Tensor] = []
-        for f in self.cfg.features:
-            cols.extend(self._feature(f))
-        return torch.stack(cols, dim=-1).transpose(0, 1).contiguous()
+        blocks = [self._feature(f) for f in self.cfg.features]
+        return torch.cat(blocks, dim=0).permute(2, 1, 0).contiguous()
 
-    def _feature(self, name: str) -> list[Tensor] | Tensor:
-        """The ``[n, B]`` columns of feature ``name``."""
+    def _feature(self, name: str) -> Tensor:
+        """Feature ``name`` as a ``[size, n, B]`` block."""
         if name == "position":
-            return self._p.unbind(0)
+            return self._p
         if name == "velocity":
-            return self._v.unbind(0)
+            return self._v
         if name == "goal":
-            return self._g.unbind(0)
+            return self._g
         if name == "goal_relative":
-            return (self._g - self._p).unbind(0)
+            return self._g - self._p
         if name == "wall_distance":
-            return [self._wall_dist]
+            return self._wall_dist.unsqueeze(0)
         if name == "wall_vector":
-            return self._wall_vec.unbind(0)
+            return self._wall_vec
         if name == "waypoint_direction":
-            return self._to_target_unit().unbind(0)
+            return self._to_target_unit()
         if name == "slot_offset":
-            return self._off.unbind(0)
+            return self._off
         if name == "in_corridor":
-            return [self._in_corridor().float()]
-        return self.ray_distances().permute(2, 1, 0).unbind(0)
+            return self._in_corridor().float().unsqueeze(0)
+        return self.ray_distances().permute(2, 1, 0)
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,
