@@ -54,7 +54,8 @@ class Corridor:
                 f"centreline must be [K, 2] or [B, K, 2] with K >= 2, got {tuple(c.shape)}"
             )
         w = torch.as_tensor(widths, dtype=torch.float32, device=c.device)
-        w = w.expand(c.shape[:2]).clone() if w.dim() < 2 else w
+        if w.dim() < 2 and w.numel() in (1, c.shape[1]):
+            w = w.expand(c.shape[:2]).clone()
         if w.shape != c.shape[:2]:
             raise ValueError(
                 f"widths must be a scalar, [K] or [B, K] matching centreline {tuple(c.shape[:2])}, "
@@ -68,7 +69,13 @@ class Corridor:
         if (seg.sum(-1) <= _EPS).any():
             raise ValueError("centreline has zero length")
         box = torch.as_tensor(world, dtype=torch.float32, device=c.device)
+        if box.shape not in ((4,), (c.shape[0], 4)):
+            raise ValueError(
+                f"world box must be (x_min, x_max, y_min, y_max) or [B, 4], got {tuple(box.shape)}"
+            )
         box = box.expand(c.shape[0], 4).clone()
+        if not torch.isfinite(box).all():
+            raise ValueError(f"world box must be finite, got {box[0].tolist()}")
         if ((box[:, 1] <= box[:, 0]) | (box[:, 3] <= box[:, 2])).any():
             raise ValueError(
                 f"world box must be (x_min, x_max, y_min, y_max), got {box[0].tolist()}"

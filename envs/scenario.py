@@ -348,7 +348,11 @@ class CorridorFormationSim:
 
     @pos.setter
     def pos(self, value: Tensor) -> None:
-        self._p = value.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
+        self._p = (
+            value.to(self.device, torch.float32)
+            .permute(2, 1, 0)
+            .clone(memory_format=torch.contiguous_format)
+        )
         self._wall_dist, self._wall_vec = self._walls.distance(self._p)
         self._cache = {}
 
@@ -359,7 +363,11 @@ class CorridorFormationSim:
 
     @vel.setter
     def vel(self, value: Tensor) -> None:
-        self._v = value.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
+        self._v = (
+            value.to(self.device, torch.float32)
+            .permute(2, 1, 0)
+            .clone(memory_format=torch.contiguous_format)
+        )
 
     @property
     def goal(self) -> Tensor:
@@ -478,16 +486,18 @@ class CorridorFormationSim:
         # One reduction instead of an elementwise check; the exact check only when it fails.
         if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
             raise ValueError("action contains NaN or inf")
-        a = action.to(self.device, torch.float32).permute(2, 1, 0).contiguous()
-        v_cmd = a.mul_(_clip_scale(a, cfg.v_max))
-        dv = v_cmd.sub_(self._v)
+        a = action.to(self.device, torch.float32).permute(2, 1, 0)
+        # Out of place: `a` may share the caller's storage (an action built from sim state).
+        dv = torch.addcmul(-self._v, a, _clip_scale(a, cfg.v_max))
         max_dv = cfg.a_max * cfg.dt
         vel = torch.addcmul(self._v, dv, _clip_scale(dv, max_dv))
         proposed = torch.add(self._p, vel, alpha=cfg.dt)
 
         dist, vec = self._walls.distance(proposed)
         wall_hit = dist < cfg.radius
-        moved, robot_hit, pair_d2 = self._resolve_robot_collisions(proposed, ~wall_hit)
+        # A robot at rest makes no move: it can be run into, but is not blocked or flagged.
+        moving = _dot(vel, vel).gt(0).logical_and_(~wall_hit)
+        moved, robot_hit, pair_d2 = self._resolve_robot_collisions(proposed, moving)
 
         self._p = torch.where(moved, proposed, self._p)
         self._v = vel.mul_(moved)
@@ -581,11 +591,8 @@ class CorridorFormationSim:
         terms["gap"] = self._gap_term(wp_dir)
         spring = (pair_d2.sqrt() - self._d).abs_().mul_(self._pair_w)
         terms["spring"] = spring.sum(dim=1).neg_()
-        if "damper" in w:
-            dq2 = self._pair_d2(self._v).add_(1e-12).sqrt_().mul_(self._pair_w)
-            terms["damper"] = dq2.sum(dim=1).neg_()
-        else:
-            terms["damper"] = torch.zeros_like(self._reward)
+        dq = self._pair_d2(self._v).add_(1e-12).sqrt_().mul_(self._pair_w)
+        terms["damper"] = dq.sum(dim=1).neg_()
         reward = torch.zeros_like(self._reward)
         for name, weight in w.items():
             reward.add_(terms[name], alpha=weight)

@@ -1,0 +1,264 @@
+"""The TorchRL adapter ``CorridorFormationEnv``: specs, observation features, rays, partial
+resets, truncation, info keys, rewards, seeding and that a reset never rewrites earlier steps."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from afor_trl.env import FLAGS, CorridorFormationEnv
+from envs import REWARD_TERMS, Corridor, CorridorFormationSim
+
+# A straight corridor 1 m wide from y = -1 to 1 in a 4 m × 6 m world.
+STRAIGHT = Corridor.from_centreline(
+    torch.tensor([[0.0, -1.0], [0.0, 1.0]]), 1.0, (-2.0, 2.0, -3.0, 3.0)
+)
+
+
+def towards_goal(td: TensorDict) -> TensorDict:
+    """A deterministic policy for the default features (``goal_relative`` comes first)."""
+    obs = td["agents", "observation"]
+    return td.set(("agents", "action"), (4.0 * obs[..., :2]).clamp(-1.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    ("corridor", "formation"),
+    [("narrowing", "wedge"), ("bridge", "line"), ("curved", "circle"), ("random", "wedge")],
+)
+def test_check_env_specs(corridor: str, formation: str) -> None:
+    env = CorridorFormationEnv(2, 3, formation, corridor, seed=0, n_rays=4)
+    check_env_specs(env, seed=0)
+    assert env.observation_spec["agents", "observation"].shape == (2, 3, 11)
+    assert env.action_spec["agents", "action"].shape == (2, 3, 2)
+    assert env.reward_spec["agents", "reward"].shape == (2, 3, 1)
+    assert set(env.done_spec.keys()) == {"done", "terminated", "truncated"}
+
+
+@pytest.mark.parametrize(
+    ("options", "dim"),
+    [
+        ({"features": "paper"}, 7),
+        ({"features": "invariant"}, 11),
+        ({}, 11),
+        ({"features": ["in_corridor", "goal_relative"]}, 3),
+        ({"features": ("position", "rays"), "n_rays": 8}, 10),
+        ({"features": ("wall_vector", "slot_offset", "waypoint_direction", "goal")}, 8),
+    ],
+)
+def test_observation_dims(options: dict, dim: int) -> None:
+    env = CorridorFormationEnv(2, 4, "wedge", "narrowing", seed=0, **options)
+    assert env.sim.obs_dim == dim
+    assert env.observation_spec["agents", "observation"].shape == (2, 4, dim)
+    assert env.reset()["agents", "observation"].shape == (2, 4, dim)
+
+
+def test_paper_features_are_position_velocity_goal_wall_distance() -> None:
+    env = CorridorFormationEnv(2, 4, "wedge", "narrowing", seed=0, features="paper")
+    td = env.rollout(3, towards_goal)
+    obs = td["next", "agents", "observation"][:, -1]
+    sim = env.sim
+    torch.testing.assert_close(obs[..., 0:2], sim.pos)
+    torch.testing.assert_close(obs[..., 2:4], sim.vel)
+    torch.testing.assert_close(obs[..., 4:6], sim.goal)
+    torch.testing.assert_close(obs[..., 6], sim.wall_dist)
+    assert sim.vel.abs().sum() > 0
+
+
+def test_invariant_and_custom_features() -> None:
+    sim = CorridorFormationSim(2, 4, "wedge", "narrowing", seed=0)
+    sim.step(torch.tensor([0.0, 1.0]).expand(2, 4, 2).contiguous())
+    obs = sim.observation()
+    to_target = sim.target() - sim.pos
+    torch.testing.assert_close(obs[..., 0:2], sim.goal - sim.pos)
+    torch.testing.assert_close(obs[..., 2:4], sim.vel)
+    torch.testing.assert_close(obs[..., 4], sim.wall_dist)
+    torch.testing.assert_close(obs[..., 5:7], sim.wall_vec)
+    torch.testing.assert_close(obs[..., 7:9], to_target / to_target.norm(dim=-1, keepdim=True))
+    torch.testing.assert_close(obs[..., 9:11], sim.offsets.expand(2, 4, 2))
+    # After moving the robots by hand, the features follow the new positions.
+    sim.pos = sim.pos.contiguous() + torch.tensor([0.05, 0.0])
+    obs = sim.observation()
+    to_target = sim.target() - sim.pos
+    torch.testing.assert_close(obs[..., 0:2], sim.goal - sim.pos)
+    torch.testing.assert_close(obs[..., 7:9], to_target / to_target.norm(dim=-1, keepdim=True))
+    custom = CorridorFormationSim(1, 3, "line", "narrowing", seed=0, features=["in_corridor"])
+    assert custom.observation().tolist() == [[[0.0]] * 3]
+    custom.pos = torch.tensor([[[-0.4, -1.2], [0.0, -1.2], [0.4, -1.2]]])
+    custom.step(torch.zeros(1, 3, 2))
+    assert custom.observation().tolist() == [[[1.0]] * 3]
+
+
+def test_ray_distances_in_a_straight_corridor() -> None:
+    sim = CorridorFormationSim(
+        1, 2, "line", STRAIGHT, seed=0, n_rays=4, ray_range=5.0, features=("position", "rays")
+    )
+    sim.pos = torch.tensor([[[-0.2, 0.0], [0.25, 0.5]]])
+    rays = sim.ray_distances()  # rays along +y, +x, -y, -x
+    expected = [[3.0, 0.7, 3.0, 0.3], [2.5, 0.25, 3.5, 0.75]]
+    torch.testing.assert_close(rays[0], torch.tensor(expected), atol=1e-5, rtol=0)
+    torch.testing.assert_close(sim.observation()[..., 2:], rays)
+    capped = CorridorFormationSim(1, 2, "line", STRAIGHT, seed=0, n_rays=8, ray_range=3.0)
+    capped.pos = torch.tensor([[[-0.2, 0.0], [0.25, 0.5]]])
+    rays = capped.ray_distances()
+    assert rays.shape == (1, 2, 8)
+    assert rays[0, 1, 4].item() == pytest.approx(3.0)  # 3.5 m, capped
+    # Up and to the right (45°): the right wall, 0.7 m away across.
+    assert rays[0, 0, 1].item() == pytest.approx(0.7 * math.sqrt(2.0), abs=1e-5)
+    assert rays[0, 0, 7].item() == pytest.approx(0.3 * math.sqrt(2.0), abs=1e-5)
+
+
+def test_partial_reset_through_the_reset_key() -> None:
+    env = CorridorFormationEnv(3, 4, "wedge", "narrowing", seed=0)
+    state = env.rollout(4, towards_goal)[:, -1]["next"].clone()  # as a collector holds it
+    before = env.sim.pos.clone()
+    assert env.sim.steps.tolist() == [4, 4, 4]
+    torch.testing.assert_close(state["agents", "position"], before)
+    state["_reset"] = torch.tensor([[True], [False], [True]])
+    out = env.reset(state)
+    assert env.sim.steps.tolist() == [0, 4, 0]
+    torch.testing.assert_close(env.sim.pos[1], before[1])
+    pos = out["agents", "position"]
+    torch.testing.assert_close(pos[1], before[1])
+    for i in (0, 2):
+        assert not torch.allclose(pos[i], before[i])
+        torch.testing.assert_close(pos[i] - pos[i].mean(0), env.sim.offsets, atol=1e-5, rtol=0)
+        assert env.sim.vel[i].abs().sum().item() == 0.0
+
+
+def test_rollout_truncates_every_max_steps_and_never_terminates() -> None:
+    env = CorridorFormationEnv(2, 3, "line", "bridge", seed=0, max_steps=5)
+    td = env.rollout(12, break_when_any_done=False)
+    truncated = td["next", "truncated"].squeeze(-1)
+    expected = [t in (4, 9) for t in range(12)]
+    assert truncated.tolist() == [expected, expected]
+    assert not td["next", "terminated"].any()
+    assert torch.equal(td["next", "done"], td["next", "truncated"])
+    assert env.sim.steps.tolist() == [2, 2]
+
+
+def test_rollout_terminates_when_every_robot_is_at_its_goal() -> None:
+    env = CorridorFormationEnv(2, 3, "line", "bridge", seed=0)
+    td = env.reset()
+    env.sim.pos = env.sim.goal.contiguous()
+    td["agents", "action"] = torch.zeros(2, 3, 2)
+    out = env.step(td)
+    assert out["next", "terminated"].tolist() == [[True], [True]]
+    assert out["next", "truncated"].tolist() == [[False], [False]]
+    assert out["next", "agents", "info", "at_goal"].all()
+    assert out["next", "agents", "info", "goal"].squeeze(-1).tolist() == [[1.0] * 3] * 2
+
+
+def test_info_keys_and_shapes() -> None:
+    env = CorridorFormationEnv(2, 4, "wedge", "narrowing", seed=0)
+    td = env.rollout(6, towards_goal)
+    info = td["next", "agents", "info"]
+    assert set(info.keys()) == set(REWARD_TERMS) | set(FLAGS)
+    for key in info.keys():
+        assert info[key].shape == (2, 6, 4, 1), key
+    for flag in FLAGS:
+        assert info[flag].dtype == torch.bool
+    weights = env.sim.cfg.reward.weights()
+    weighted = sum(weights[k] * info[k] for k in REWARD_TERMS)
+    torch.testing.assert_close(td["next", "agents", "reward"], weighted, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(info["wall_collision"], -info["wall_collision_event"].float())
+
+
+def test_step_matches_the_simulator() -> None:
+    env = CorridorFormationEnv(2, 4, "circle", "curved", seed=0)
+    td = env.rand_action(env.reset())
+    out = env.step(td)["next"]
+    sim = env.sim
+    torch.testing.assert_close(out["agents", "reward"].squeeze(-1), sim.reward)
+    for k, term in sim.reward_terms.items():
+        torch.testing.assert_close(out["agents", "info", k].squeeze(-1), term)
+    assert torch.equal(
+        out["agents", "info", "robot_collision_event"].squeeze(-1), sim.robot_collision
+    )
+    assert torch.equal(
+        out["agents", "info", "wall_collision_event"].squeeze(-1), sim.wall_collision
+    )
+    assert torch.equal(out["agents", "info", "at_goal"].squeeze(-1), sim.reached)
+    torch.testing.assert_close(out["agents", "position"], sim.pos)
+    torch.testing.assert_close(out["agents", "observation"], sim.observation())
+
+
+def test_set_seed_is_repeatable() -> None:
+    def run(construct_seed: int, seed: int) -> TensorDict:
+        env = CorridorFormationEnv(2, 3, "wedge", "random", seed=construct_seed)
+        env.set_seed(seed)
+        return env.rollout(5, towards_goal)
+
+    a, b, c = run(0, 11), run(99, 11), run(0, 12)
+    for key in (
+        ("agents", "position"),
+        ("next", "agents", "position"),
+        ("next", "agents", "reward"),
+    ):
+        assert torch.equal(a[key], b[key])
+    assert not torch.allclose(a["agents", "position"][:, 0], c["agents", "position"][:, 0])
+
+
+def test_rand_action_shape_and_bounds() -> None:
+    env = CorridorFormationEnv(3, 4, "line", "narrowing", seed=0, v_max=0.7)
+    action = env.rand_action()["agents", "action"]
+    assert action.shape == (3, 4, 2)
+    assert action.abs().max() <= 0.7
+    assert env.action_spec["agents", "action"].space.high.max().item() == pytest.approx(0.7)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"foo": 1}, "foo"),
+        ({"formation": "hexagon"}, "hexagon"),
+        ({"corridor": "maze"}, "maze"),
+        ({"features": "bogus"}, "bogus"),
+        ({"reward": {"alpha": 2.0}}, "alpha"),
+        ({"max_steps": 0}, "max_steps"),
+    ],
+)
+def test_bad_options_raise(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        CorridorFormationEnv(1, 3, **kwargs)
+
+
+def test_reset_does_not_rewrite_earlier_steps() -> None:
+    env = CorridorFormationEnv(2, 3, "wedge", "narrowing", seed=0)
+    td = env.reset()
+    first_obs = td["agents", "observation"]
+    td["agents", "action"] = torch.tensor([0.0, 1.0]).expand(2, 3, 2).contiguous()
+    out = env.step(td)
+    kept = {
+        key: out[key]
+        for key in (
+            ("next", "agents", "position"),
+            ("next", "agents", "observation"),
+            ("next", "agents", "reward"),
+            ("next", "agents", "info", "progress"),
+            ("next", "agents", "info", "at_goal"),
+        )
+    }
+    saved = {key: t.clone() for key, t in kept.items()}
+    saved_first = first_obs.clone()
+    env.reset()
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, [2]))
+    td = env.reset()
+    td["agents", "action"] = -torch.ones(2, 3, 2)
+    env.step(td)
+    for key, t in kept.items():
+        assert torch.equal(t, saved[key]), key
+    assert torch.equal(first_obs, saved_first)
+
+
+def test_rollout_records_the_actions_a_position_based_policy_chose() -> None:
+    env = CorridorFormationEnv(2, 3, "line", "narrowing", seed=0)
+    entry = torch.tensor([0.0, -1.5])
+
+    def to_entry(td: TensorDict) -> TensorDict:
+        return td.set(("agents", "action"), (entry - td["agents", "position"]).clamp(-1.0, 1.0))
+
+    td = env.rollout(3, to_entry)
+    chosen = (entry - td["agents", "position"]).clamp(-1.0, 1.0)
+    torch.testing.assert_close(td["agents", "action"], chosen)
