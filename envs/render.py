@@ -79,7 +79,7 @@ def record_episode(
     """
     sim.reset()
     frames = [sim.pos[env_index].detach().cpu().clone()]
-    for _ in range(max_steps or sim.cfg.max_steps):
+    for _ in range(sim.cfg.max_steps if max_steps is None else max_steps):
         _, terminated, truncated = sim.step(policy(sim))
         frames.append(sim.pos[env_index].detach().cpu().clone())
         if bool(terminated[env_index] | truncated[env_index]):
@@ -104,6 +104,8 @@ def animate(
         ax.add_patch(d)
     lines = [ax.plot([], [], color=c, lw=1)[0] for c in colours]
     frames = list(range(0, positions.shape[0], stride))
+    if frames[-1] != positions.shape[0] - 1:
+        frames.append(positions.shape[0] - 1)  # always show how the episode ended
 
     def update(t: int):
         for i, (d, ln) in enumerate(zip(discs, lines, strict=True)):
