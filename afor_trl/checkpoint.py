@@ -1,0 +1,273 @@
+"""Training checkpoints: everything a run needs to continue as if it had never stopped.
+
+A checkpoint is a plain dict of tensors, numbers and strings (``torch.load(...,
+weights_only=True)`` reads it): the modules, the optimiser and LR scheduler, the iteration and
+frame counts, the global torch RNG state, the replay buffer's sampler, the metrics history, the
+resolved config, and the state of the training env in the middle of its episodes, i.e. the
+simulator's tensors and generator and the collector's next-step TensorDict. It is written to a
+temporary file and moved into place with ``os.replace``, so a crash while writing leaves the
+previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import ReplayBuffer
+
+from afor_trl.config import ConfigError
+from afor_trl.env import CorridorFormationEnv
+from afor_trl.metrics import SuccessTracker
+
+__all__ = [
+    "CHECKPOINT_NAME",
+    "capture_training_state",
+    "check_compatible",
+    "load_checkpoint",
+    "restore_training_state",
+    "save_checkpoint",
+]
+
+CHECKPOINT_NAME = "checkpoint.pt"
+FORMAT_VERSION = 1
+# Keys that may differ between a checkpoint's run and the run resuming it: they change neither
+# the data nor the updates (another device continues the run, though not bit for bit).
+RESUME_MAY_DIFFER = (
+    "resume",
+    "logger",
+    "device",
+    "train.eval_every",
+    "train.eval_episodes",
+    "train.checkpoint_every",
+)
+# Leaves of the simulator state; other attributes (names, tuples of feature names) are settings.
+LEAF_TYPES = (torch.Tensor, torch.Generator, bool, int, float)
+DICT_VALUE_TYPES = (torch.Tensor, bool, int, float)
+
+
+# -------------------------------------------------------------------------------------------
+# simulator state
+#
+# The simulator has no state_dict, so its state is read off its attributes: every tensor,
+# generator and number, every dict of those, also inside the simulator's own (``envs.*``)
+# objects such as its Corridor. Tensors are restored in place where they can be, so that views
+# and buffers the simulator shares between attributes stay shared.
+
+
+def _is_leaf(value: Any) -> bool:
+    if isinstance(value, dict):
+        return all(isinstance(v, DICT_VALUE_TYPES) for v in value.values())
+    return isinstance(value, LEAF_TYPES)
+
+
+def _is_sim_object(value: Any) -> bool:
+    return type(value).__module__.split(".")[0] == "envs" and hasattr(value, "__dict__")
+
+
+def _walk(obj: Any, prefix: str = ""):
+    """Yields ``(dotted name, owner, attribute name, value)`` for each state leaf of ``obj``."""
+    for name, value in vars(obj).items():
+        if _is_leaf(value):
+            yield f"{prefix}{name}", obj, name, value
+        elif _is_sim_object(value):
+            yield from _walk(value, f"{prefix}{name}.")
+
+
+def _copy(value: Any) -> Any:
+    if isinstance(value, torch.Generator):
+        return value.get_state()
+    if isinstance(value, torch.Tensor):
+        return value.clone()
+    if isinstance(value, dict):
+        return {k: _copy(v) for k, v in value.items()}
+    return value
+
+
+def _copy_into(target: torch.Tensor, saved: torch.Tensor) -> bool:
+    """Copies ``saved`` into ``target`` in place; ``False`` where it cannot: another shape or
+    dtype, or an expanded tensor whose elements share memory."""
+    if (target.shape, target.dtype) != (saved.shape, saved.dtype):
+        return False
+    try:
+        target.copy_(saved)
+    except RuntimeError:
+        return False
+    return True
+
+
+def simulator_state(sim: Any) -> dict[str, Any]:
+    """A copy of the state of ``sim``: ``{dotted attribute name: tensor | number | dict}``,
+    generator states as uint8 tensors."""
+    return {key: _copy(value) for key, _, _, value in _walk(sim)}
+
+
+def load_simulator_state(sim: Any, state: dict[str, Any]) -> None:
+    """Sets the state of ``sim``, built with the same settings, to ``state`` (from
+    :func:`simulator_state`)."""
+    current = {key: (owner, name, value) for key, owner, name, value in _walk(sim)}
+    if current.keys() != state.keys():
+        raise ValueError(
+            "the checkpoint's simulator state does not fit this simulator (has its code changed "
+            f"since?); attributes that differ: {sorted(current.keys() ^ state.keys())}"
+        )
+    for key, saved in state.items():
+        owner, name, value = current[key]
+        if isinstance(value, torch.Generator):
+            value.set_state(saved.cpu())  # loaded onto the run's device
+        elif not (isinstance(value, torch.Tensor) and _copy_into(value, saved)):
+            setattr(owner, name, _copy(saved))
+
+
+# -------------------------------------------------------------------------------------------
+# whole training state
+
+
+def capture_training_state(
+    *,
+    config: dict[str, Any],
+    iteration: int,
+    frames: int,
+    actor: nn.Module,
+    critic: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    env: CorridorFormationEnv,
+    collector: Collector,
+    replay_buffer: ReplayBuffer,
+    tracker: SuccessTracker,
+    history: list[dict[str, float]],
+) -> dict[str, Any]:
+    """The training state at the end of an iteration, for :func:`save_checkpoint` (it holds
+    references to live tensors: save it before training goes on)."""
+    state = {
+        "format_version": FORMAT_VERSION,
+        "config": config,
+        "observation_dim": env.observation_spec["agents", "observation"].shape[-1],
+        "iteration": iteration,
+        "frames": frames,
+        "actor": actor.state_dict(),
+        "critic": critic.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "simulator": simulator_state(env.sim),
+        # The observation the policy acts on next. TorchRL keeps it in the collector's private
+        # carrier and does not serialise it ("runtime env state is not serialisable").
+        "carrier": collector._carrier.to_dict(),
+        # Its next permutation, which SamplerWithoutReplacement draws as soon as it runs out;
+        # the stored frames themselves are replaced by the next batch.
+        "sampler": replay_buffer.sampler.state_dict(),
+        "success_tracker": tracker.collided,
+        "rng": {"torch": torch.get_rng_state()},
+        "history": history,
+    }
+    if env.device.type == "cuda":
+        state["rng"]["cuda"] = torch.cuda.get_rng_state(env.device)
+    return state
+
+
+def restore_training_state(
+    state: dict[str, Any],
+    *,
+    actor: nn.Module,
+    critic: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    env: CorridorFormationEnv,
+    collector: Collector,
+    replay_buffer: ReplayBuffer,
+    tracker: SuccessTracker,
+) -> None:
+    """Loads ``state`` into freshly built training objects. Call it last before the loop: the
+    RNG state it restores must not be consumed by anything built afterwards."""
+    actor.load_state_dict(state["actor"])
+    critic.load_state_dict(state["critic"])
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    load_simulator_state(env.sim, state["simulator"])
+    carrier = collector._carrier
+    carrier.update(TensorDict(state["carrier"], batch_size=carrier.batch_size))
+    replay_buffer.sampler.load_state_dict(state["sampler"])
+    tracker.collided = state["success_tracker"].clone()
+    torch.set_rng_state(state["rng"]["torch"].cpu())
+    if "cuda" in state["rng"] and env.device.type == "cuda":
+        torch.cuda.set_rng_state(state["rng"]["cuda"].cpu(), env.device)
+
+
+# -------------------------------------------------------------------------------------------
+# files
+
+
+def save_checkpoint(state: dict[str, Any], path: str | Path) -> None:
+    """Writes ``state`` to ``path`` atomically (temporary file, then ``os.replace``)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, device: torch.device | str) -> dict[str, Any]:
+    """Reads a checkpoint written by :func:`save_checkpoint`, tensors moved to ``device``.
+
+    Raises:
+        ConfigError: ``path`` is not a checkpoint of this format.
+    """
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:
+        raise ConfigError(f"resume={str(path)!r} is not a readable checkpoint: {err}") from None
+    if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
+        raise ConfigError(
+            f"resume={str(path)!r} is not a checkpoint of this version of afor_trl.train "
+            f"(format_version {FORMAT_VERSION} expected)"
+        )
+    return state
+
+
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def check_compatible(
+    state: dict[str, Any], config: dict[str, Any], observation_dim: int, path: str | Path
+) -> None:
+    """Refuses to resume from a checkpoint of a different run.
+
+    Args:
+        state: the checkpoint.
+        config: this run's resolved config, as a plain dict.
+        observation_dim: this run's observation size per robot.
+        path: the checkpoint's path, for the message.
+
+    Raises:
+        ConfigError: naming every key whose value differs (``n_robots: checkpoint 7, this run
+            5``), other than those in ``RESUME_MAY_DIFFER``, and a different observation size.
+    """
+    saved, ours = _flatten(state["config"]), _flatten(config)
+    differ = [
+        f"{key}: checkpoint {saved.get(key, '<absent>')!r}, this run {ours.get(key, '<absent>')!r}"
+        for key in sorted(saved.keys() | ours.keys())
+        if key not in RESUME_MAY_DIFFER and saved.get(key) != ours.get(key)
+    ]
+    if state["observation_dim"] != observation_dim:
+        differ.append(
+            f"observation size: checkpoint {state['observation_dim']}, this run {observation_dim}"
+        )
+    if differ:
+        raise ConfigError(
+            f"cannot resume from {path}: it was trained with a different setup; "
+            "pass the run's own overrides (its .hydra/overrides.yaml). Differences: "
+            + "; ".join(differ)
+        )

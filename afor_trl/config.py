@@ -1,0 +1,322 @@
+"""Structured-config schemas of the Hydra configs in ``conf/``, and their validation.
+
+Each group of ``conf/`` has a dataclass here (``formation/`` → :class:`FormationConfig`,
+``corridor/``, ``algo/``, ``model/``, ``train/``; ``env`` and the top-level keys live in
+``conf/config.yaml``). :class:`Config` is registered in Hydra's ``ConfigStore`` as
+``config_schema`` and is the first entry of ``config.yaml``'s defaults list, so Hydra refuses a
+key that is not in a schema (``train.lrr=1``) or a value of the wrong type (``train.lr=abc``) while
+it composes. :func:`validate` then checks values (``n_robots=1``, ``train.lr=-1``) and
+cross-field constraints, naming the offending key, before anything is built.
+
+A method of SPEC §5 is data, not code: ``algo/afor.yaml``, ``algo/bl.yaml`` and ``algo/dgnn.yaml``
+differ only in their reward weights (:class:`envs.RewardConfig`) and their default aggregation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+import os
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from afor_trl.modules import AGGREGATIONS
+from envs import CORRIDORS, FORMATIONS, RewardConfig
+from envs.scenario import ScenarioConfig
+
+__all__ = [
+    "AlgoConfig",
+    "Config",
+    "ConfigError",
+    "CorridorConfig",
+    "EnvConfig",
+    "FormationConfig",
+    "LoggerKind",
+    "ModelConfig",
+    "Schedule",
+    "TrainConfig",
+    "compose_config",
+    "config_dir",
+    "validate",
+]
+
+
+class ConfigError(ValueError):
+    """A config value that is out of range or inconsistent; the message names the key."""
+
+
+class LoggerKind(Enum):
+    """``csv``: ``metrics.csv`` in the run dir; ``tensorboard``: the same, also streamed to
+    TorchRL's ``TensorboardLogger``; ``none``: no metrics files (checkpoints and the learning
+    curve are still written)."""
+
+    csv = "csv"
+    tensorboard = "tensorboard"
+    none = "none"
+
+
+class Schedule(Enum):
+    """Learning-rate schedule over the training iterations."""
+
+    linear = "linear"  # to 0 at the last iteration
+    cosine = "cosine"  # cosine annealing to 0
+    constant = "constant"
+
+
+def _positive(value: float, name: str) -> None:
+    # `not >` also refuses NaN.
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+@dataclass
+class FormationConfig:
+    """``formation/``: the team's template (SPEC §3)."""
+
+    name: str = "wedge"
+
+    def __post_init__(self) -> None:
+        if self.name not in FORMATIONS:
+            raise ValueError(f"name must be one of {sorted(FORMATIONS)}, got {self.name!r}")
+
+
+@dataclass
+class CorridorConfig:
+    """``corridor/``: a corridor preset (SPEC §2)."""
+
+    name: str = "narrowing"
+
+    def __post_init__(self) -> None:
+        if self.name not in CORRIDORS:
+            raise ValueError(f"name must be one of {sorted(CORRIDORS)}, got {self.name!r}")
+
+
+@dataclass
+class AlgoConfig:
+    """``algo/``: a method of SPEC §5, i.e. its reward weights and its message passing."""
+
+    name: str = "afor"
+    aggregation: str = "afor"
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        if self.aggregation not in AGGREGATIONS:
+            raise ValueError(
+                f"aggregation must be one of {list(AGGREGATIONS)}, got {self.aggregation!r}"
+            )
+
+
+@dataclass
+class ModelConfig:
+    """``model/``: the keyword arguments of :func:`afor_trl.modules.make_afor_actor_critic`."""
+
+    comm_radius: float = 2.0
+    aggregation: str = "afor"
+    normalize_by_degree: bool = False
+    shared_trunk: bool = False
+    encoder_cells: list[int] = field(default_factory=lambda: [128, 128, 128])
+    latent_dim: int = 128
+    head_cells: int = 128
+    message_cells: int = 128
+
+    def __post_init__(self) -> None:
+        _positive(self.comm_radius, "comm_radius")
+        if self.aggregation not in AGGREGATIONS:
+            raise ValueError(
+                f"aggregation must be one of {list(AGGREGATIONS)}, got {self.aggregation!r}"
+            )
+        for name in ("latent_dim", "head_cells", "message_cells"):
+            _positive(getattr(self, name), name)
+        if not self.encoder_cells or min(self.encoder_cells) < 1:
+            raise ValueError(f"encoder_cells must be positive widths, got {self.encoder_cells}")
+
+
+@dataclass
+class EnvConfig:
+    """``env``: simulator options (:class:`envs.scenario.ScenarioConfig`, less the reward,
+    which comes from ``algo.reward``). Defaults are the simulator's own."""
+
+    max_steps: int = ScenarioConfig.max_steps
+    features: Any = ScenarioConfig.features  # a feature-set name or a list of features
+    n_rays: int = ScenarioConfig.n_rays
+    ray_range: float = ScenarioConfig.ray_range
+    start_jitter: float = ScenarioConfig.start_jitter
+    radius: float = ScenarioConfig.radius
+    v_max: float = ScenarioConfig.v_max
+    a_max: float = ScenarioConfig.a_max
+    dt: float = ScenarioConfig.dt
+
+    def __post_init__(self) -> None:
+        # The simulator's own checks, without building a simulator.
+        ScenarioConfig(**self.options())
+
+    def options(self) -> dict[str, Any]:
+        """The keyword options of ``CorridorFormationEnv``."""
+        options = dataclasses.asdict(self)
+        if not isinstance(options["features"], str):
+            options["features"] = tuple(options["features"])
+        return options
+
+
+@dataclass
+class TrainConfig:
+    """``train/``: PPO, collection, evaluation and checkpoint settings.
+
+    Frames are team-steps (one step of one sub-env, all robots together), as TorchRL's collector
+    counts them; a minibatch holds whole teams, because message passing needs every robot.
+    """
+
+    total_frames: int = 3_000_000
+    frames_per_batch: int = 6_000
+    num_envs: int = 60
+    epochs: int = 10
+    minibatch_size: int = 400
+    lr: float = 3e-4
+    schedule: Schedule = Schedule.linear
+    clip_epsilon: float = 0.2
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    entropy_coef: float = 1e-4
+    critic_coef: float = 1.0
+    normalize_advantage: bool = True
+    max_grad_norm: float = 1.0
+    eval_every: int = 10  # iterations; 0: only after the last one
+    eval_episodes: int = 100
+    checkpoint_every: int = 10  # iterations; a checkpoint is always written at the end
+
+    def __post_init__(self) -> None:
+        for name in (
+            "total_frames",
+            "frames_per_batch",
+            "num_envs",
+            "epochs",
+            "minibatch_size",
+            "lr",
+            "clip_epsilon",
+            "max_grad_norm",
+            "eval_episodes",
+            "checkpoint_every",
+        ):
+            _positive(getattr(self, name), name)
+        for name in ("entropy_coef", "critic_coef", "eval_every"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        if not 0 <= self.lmbda <= 1:
+            raise ValueError(f"lmbda must be in [0, 1], got {self.lmbda!r}")
+        if self.frames_per_batch % self.num_envs:
+            raise ValueError(
+                f"frames_per_batch={self.frames_per_batch} must be a multiple of "
+                f"num_envs={self.num_envs} (each sub-env steps frames_per_batch / num_envs times)"
+            )
+        if self.minibatch_size > self.frames_per_batch:
+            raise ValueError(
+                f"minibatch_size={self.minibatch_size} exceeds frames_per_batch="
+                f"{self.frames_per_batch} (both count team-steps)"
+            )
+        if self.frames_per_batch % self.minibatch_size:
+            raise ValueError(
+                f"frames_per_batch={self.frames_per_batch} must be a multiple of minibatch_size="
+                f"{self.minibatch_size}, so that each epoch visits every frame once"
+            )
+        if self.total_frames < self.frames_per_batch:
+            raise ValueError(
+                f"total_frames={self.total_frames} is less than one batch "
+                f"(frames_per_batch={self.frames_per_batch})"
+            )
+
+    @property
+    def iterations(self) -> int:
+        """Number of collect-and-update iterations (the collector rounds up to whole batches)."""
+        return math.ceil(self.total_frames / self.frames_per_batch)
+
+
+@dataclass
+class Config:
+    """The whole training config: ``conf/config.yaml`` with its groups."""
+
+    formation: FormationConfig = field(default_factory=FormationConfig)
+    corridor: CorridorConfig = field(default_factory=CorridorConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    n_robots: int = 5
+    seed: int = 0
+    device: str = "cpu"
+    resume: str | None = None  # path of a checkpoint to continue from
+    logger: LoggerKind = LoggerKind.csv
+
+    def __post_init__(self) -> None:
+        if self.n_robots < 2:
+            raise ValueError(f"n_robots must be >= 2, got {self.n_robots}")
+        try:
+            device = torch.device(self.device)
+        except RuntimeError as err:
+            raise ValueError(f"device={self.device!r} is not a torch device: {err}") from None
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(
+                f"device={self.device!r} but CUDA is not available (torch {torch.__version__}, "
+                f"{'no CUDA build' if torch.version.cuda is None else 'no GPU visible'}); "
+                "use device=cpu"
+            )
+        if self.resume is not None and not os.path.isfile(self.resume):
+            raise ValueError(f"resume={self.resume!r}: no such checkpoint file")
+        if (
+            self.logger is LoggerKind.tensorboard
+            and importlib.util.find_spec("tensorboard") is None
+        ):
+            raise ValueError(
+                "logger=tensorboard needs the tensorboard package: pip install tensorboard"
+            )
+
+
+ConfigStore.instance().store(name="config_schema", node=Config)
+
+
+def _check(node: DictConfig, path: str) -> None:
+    """Instantiates ``node`` and its sub-configs deepest first (running each ``__post_init__``),
+    so that an error is reported at the node that holds the bad value."""
+    for key in node:
+        child = node._get_node(key)
+        if isinstance(child, DictConfig) and OmegaConf.get_type(child) is not dict:
+            _check(child, f"{path}.{key}" if path else str(key))
+    try:
+        OmegaConf.to_object(node)
+    except ValueError as err:
+        where = f" {path}" if path else ""
+        raise ConfigError(f"invalid config{where}: {err}") from None
+
+
+def validate(cfg: DictConfig) -> Config:
+    """Checks every value of a composed config and returns it as a typed :class:`Config`.
+
+    Raises:
+        ConfigError: a value out of range or inconsistent; the message names the key, e.g.
+            ``invalid config train: lr must be > 0, got -1.0``.
+    """
+    _check(cfg, "")
+    return OmegaConf.to_object(cfg)
+
+
+def config_dir() -> Path:
+    """The Hydra config directory: ``afor_trl/conf`` in an installed wheel (``pyproject.toml``
+    installs ``conf/`` there), ``conf/`` at the top of a source checkout."""
+    installed = Path(__file__).resolve().parent / "conf"
+    return installed if installed.is_dir() else Path(__file__).resolve().parent.parent / "conf"
+
+
+def compose_config(overrides: list[str] | None = None) -> DictConfig:
+    """The config ``python -m afor_trl.train *overrides`` would run with, outside Hydra's app
+    (tests, notebooks). Hydra's own settings (``hydra.*``) are not included."""
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        return compose(config_name="config", overrides=list(overrides or []))

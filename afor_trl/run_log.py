@@ -1,0 +1,124 @@
+"""What a training run records in its directory: ``metrics.csv`` (one row per iteration), an
+optional TensorBoard mirror, and ``learning_curve.png``.
+
+Every logged number has one name, the same in the CSV header, in TensorBoard and in the code
+(:data:`METRICS`); a reader can search for it.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+# A bare Figure draws to files through Agg without pyplot: no GUI, no global backend switch.
+from matplotlib.figure import Figure
+
+from afor_trl.config import LoggerKind
+from envs import REWARD_TERMS
+
+__all__ = ["METRICS", "RunLog"]
+
+METRICS = (
+    "iteration",
+    "frames",
+    "time/iteration_s",
+    "time/fps",  # frames per second of the whole iteration (collection, GAE, updates)
+    "optim/lr",
+    "train/reward",  # mean per robot and step
+    *(f"train/term/{term}" for term in REWARD_TERMS),  # unweighted, mean per robot and step
+    "train/episodes",  # episodes that ended in the batch
+    "train/sr",
+    "train/team_success",
+    "loss/objective",
+    "loss/critic",
+    "loss/entropy",
+    "policy/entropy",
+    "policy/kl_approx",
+    "policy/clip_fraction",
+    "value/explained_variance",
+    "optim/grad_norm",
+    "eval/sr",
+    "eval/team_success",
+    "eval/formation_error",  # m, mean over pairs and steps
+    "eval/return",
+    "eval/episode_steps",
+)
+METRICS_FILE = "metrics.csv"
+LEARNING_CURVE_FILE = "learning_curve.png"
+
+
+class RunLog:
+    """Writes the metrics of a run and keeps them in :attr:`history` (saved in checkpoints).
+
+    Args:
+        run_dir: the run's directory.
+        kind: which files to write, see :class:`~afor_trl.config.LoggerKind`.
+        history: rows already logged by the run this one resumes; written first.
+    """
+
+    def __init__(self, run_dir: Path, kind: LoggerKind, history: list[dict[str, float]]) -> None:
+        self.run_dir = run_dir
+        self.history: list[dict[str, float]] = []
+        self._file = self._csv = self._tensorboard = None
+        if kind is not LoggerKind.none:
+            self._file = open(run_dir / METRICS_FILE, "w", newline="")
+            self._csv = csv.DictWriter(self._file, fieldnames=METRICS, restval="")
+            self._csv.writeheader()
+        if kind is LoggerKind.tensorboard:
+            from torchrl.record.loggers import TensorboardLogger
+
+            self._tensorboard = TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+        for row in history:
+            self.log(row)
+
+    def log(self, row: dict[str, float]) -> None:
+        """Records one iteration; ``row`` has ``iteration``, ``frames`` and any of
+        :data:`METRICS` (others raise ``ValueError``)."""
+        self.history.append(dict(row))
+        if self._csv is not None:
+            self._csv.writerow(row)
+            self._file.flush()
+        if self._tensorboard is not None:
+            for name, value in row.items():
+                if name not in ("iteration", "frames") and not math.isnan(value):
+                    self._tensorboard.log_scalar(name, value, step=int(row["frames"]))
+
+    def plot(self) -> Path:
+        """Draws ``learning_curve.png`` from :attr:`history`; returns its path."""
+        frames = [row["frames"] for row in self.history]
+
+        def series(name: str) -> tuple[list[float], list[float]]:
+            pairs = [
+                (f, row[name])
+                for f, row in zip(frames, self.history, strict=True)
+                if name in row and not math.isnan(row[name])
+            ]
+            return [p[0] for p in pairs], [p[1] for p in pairs]
+
+        fig = Figure(figsize=(10, 7))
+        axes = fig.subplots(2, 2, sharex=True)
+        panels = (
+            ("reward per robot-step", ("train/reward",)),
+            ("success rate", ("train/sr", "eval/sr", "eval/team_success")),
+            ("losses (symlog)", ("loss/objective", "loss/critic")),
+            ("eval formation error (m)", ("eval/formation_error",)),
+        )
+        for ax, (title, names) in zip(axes.flat, panels, strict=True):
+            for name in names:
+                ax.plot(*series(name), marker="." if name.startswith("eval") else None, label=name)
+            ax.set_title(title)
+            if title.startswith("losses"):
+                ax.set_yscale("symlog", linthresh=1e-2)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize="small")
+        for ax in axes[1]:
+            ax.set_xlabel("frames")
+        fig.tight_layout()
+        path = self.run_dir / LEARNING_CURVE_FILE
+        fig.savefig(path, dpi=100)
+        return path
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()

@@ -1,0 +1,388 @@
+"""Train AFOR, BL or DGNN with PPO on the corridor-formation env (SPEC §5; paper §III-B).
+
+    python -m afor_trl.train                                  # AFOR, wedge of 5, narrowing
+    python -m afor_trl.train formation=circle n_robots=7 algo=bl
+    python -m afor_trl.train train=smoke env.max_steps=50     # two tiny iterations
+    python -m afor_trl.train -m formation=circle,wedge,line n_robots=3,5,7 seed=0,1
+    python -m afor_trl.train resume=outputs/<run>/checkpoint.pt <the run's overrides>
+
+The loop reads top to bottom, as TorchRL's ``sota-implementations/multiagent/mappo_ippo.py``:
+env → modules → loss → collector → for each batch: GAE, epochs of minibatch PPO updates over
+every robot (one loss trains both levels of the hierarchy, paper eq. 3), metrics, periodic
+deterministic evaluation, checkpoints. The run directory (Hydra's) receives ``.hydra/``,
+``metrics.csv``, ``checkpoint.pt`` and ``learning_curve.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.modules import ProbabilisticActor
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from tqdm import tqdm
+
+from afor_trl.checkpoint import (
+    CHECKPOINT_NAME,
+    capture_training_state,
+    check_compatible,
+    load_checkpoint,
+    restore_training_state,
+    save_checkpoint,
+)
+from afor_trl.config import Config, ConfigError, Schedule, TrainConfig, config_dir, validate
+from afor_trl.env import CorridorFormationEnv
+from afor_trl.metrics import SuccessTracker, evaluate
+from afor_trl.modules import make_afor_actor_critic
+from afor_trl.run_log import RunLog
+from envs import REWARD_TERMS, formation_offsets
+
+__all__ = [
+    "expand_done_to_agents",
+    "main",
+    "make_env",
+    "make_loss_module",
+    "make_scheduler",
+    "train",
+]
+
+log = logging.getLogger(__name__)
+
+# Evaluation episodes come from their own seed, disjoint from the training env's stream.
+EVAL_SEED_OFFSET = 1_000_003
+# The terms ClipPPOLoss returns apart (each already weighted by its coefficient).
+LOSS_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
+# ClipPPOLoss outputs → metric names of afor_trl.run_log.METRICS.
+LOSS_METRICS = {
+    "loss_objective": "loss/objective",
+    "loss_critic": "loss/critic",
+    "loss_entropy": "loss/entropy",
+    "entropy": "policy/entropy",
+    "kl_approx": "policy/kl_approx",
+    "clip_fraction": "policy/clip_fraction",
+    "explained_variance": "value/explained_variance",
+}
+EXIT_BAD_CONFIG = 2  # as argparse: the command line is wrong
+EXIT_INTERRUPTED = 130  # the shell's code for a process ended by Ctrl-C (128 + SIGINT)
+
+
+def make_env(config: Config, num_envs: int, seed: int) -> CorridorFormationEnv:
+    """The corridor env of ``config`` with ``num_envs`` sub-envs, seeded with ``seed``."""
+    return CorridorFormationEnv(
+        num_envs=num_envs,
+        n_robots=config.n_robots,
+        formation=config.formation.name,
+        corridor=config.corridor.name,
+        device=config.device,
+        seed=seed,
+        reward=dataclasses.asdict(config.algo.reward),
+        **config.env.options(),
+    )
+
+
+def make_scheduler(
+    optimizer: torch.optim.Optimizer, schedule: Schedule, iterations: int
+) -> torch.optim.lr_scheduler.LRScheduler:
+    """An LR scheduler stepped once per iteration, over ``iterations`` iterations."""
+    if schedule is Schedule.linear:
+        return torch.optim.lr_scheduler.LinearLR(
+            optimizer, start_factor=1.0, end_factor=0.0, total_iters=iterations
+        )
+    if schedule is Schedule.cosine:
+        return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=iterations)
+    return torch.optim.lr_scheduler.ConstantLR(optimizer, factor=1.0, total_iters=0)
+
+
+def make_loss_module(actor: ProbabilisticActor, critic: nn.Module, tc: TrainConfig) -> ClipPPOLoss:
+    """Clipped PPO over every robot (paper eq. 3) with a per-robot GAE, on the group's keys."""
+    loss_module = ClipPPOLoss(
+        actor_network=actor,
+        critic_network=critic,
+        clip_epsilon=tc.clip_epsilon,
+        entropy_coeff=tc.entropy_coef,
+        critic_coeff=tc.critic_coef,
+        normalize_advantage=tc.normalize_advantage,
+        # Advantages [minibatch, n, 1] are standardised with one mean and std over robots and
+        # steps, since the robots share one policy. Naming the trailing size-1 dim leaves that
+        # reduction as it is and tells ClipPPOLoss the multi-agent layout is intended.
+        normalize_advantage_exclude_dims=(-1,),
+    )
+    loss_module.set_keys(
+        reward=("agents", "reward"),
+        action=("agents", "action"),
+        value=("agents", "state_value"),
+        done=("agents", "done"),
+        terminated=("agents", "terminated"),
+        sample_log_prob=actor.log_prob_keys[0],
+    )
+    loss_module.make_value_estimator(ValueEstimators.GAE, gamma=tc.gamma, lmbda=tc.lmbda)
+    return loss_module
+
+
+def expand_done_to_agents(batch: TensorDictBase, n_robots: int) -> None:
+    """Copies the root ``("next", "done" | "terminated")`` ``[B, T, 1]`` to every robot,
+    ``("next", "agents", ...)`` ``[B, T, n, 1]``, where the per-robot GAE reads them. Truncation
+    stays out of ``terminated``, so GAE bootstraps from the value of a truncated episode's last
+    state."""
+    for key in ("done", "terminated"):
+        flag = batch.get(("next", key))
+        batch.set(("next", "agents", key), flag.unsqueeze(-2).expand(*batch.shape, n_robots, 1))
+
+
+class InterruptFlag:
+    """From construction to :meth:`restore`, the first Ctrl-C (SIGINT) only sets
+    :attr:`requested`, so that the loop can end its iteration and save a consistent checkpoint;
+    a second Ctrl-C interrupts at once. (A KeyboardInterrupt raised inside TorchRL's functional
+    calls can surface as another exception and leave the modules half swapped.) Outside the main
+    thread, where signals cannot be caught, it does nothing."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.requested = True
+        signal.signal(signal.SIGINT, self._previous)
+        log.warning("Ctrl-C: stopping after this iteration; Ctrl-C again stops at once, unsaved")
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def _mean(values: torch.Tensor) -> float:
+    return values.float().mean().item() if values.numel() else math.nan
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
+    """Runs the training of a composed config (see ``conf/config.yaml``), writing its outputs
+    in ``run_dir``.
+
+    Returns:
+        the metrics of the last iteration (names of :data:`afor_trl.run_log.METRICS`).
+
+    Raises:
+        ConfigError: a bad value in ``cfg``, before anything is built; a ``resume``
+            checkpoint of a different setup, before training.
+        KeyboardInterrupt: on Ctrl-C, at the end of the iteration, after writing its
+            checkpoint (a second Ctrl-C stops at once, leaving the last periodic checkpoint).
+    """
+    config = validate(cfg)
+    config_dict = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    device = torch.device(config.device)
+    tc = config.train
+    torch.manual_seed(config.seed)
+    checkpoint = load_checkpoint(config.resume, device) if config.resume else None
+
+    # Environments: the training batch, and a separate one for evaluation.
+    env = make_env(config, tc.num_envs, config.seed)
+    eval_env = make_env(config, tc.eval_episodes, config.seed + EVAL_SEED_OFFSET)
+    observation_dim = env.observation_spec["agents", "observation"].shape[-1]
+    if checkpoint is not None:
+        check_compatible(checkpoint, config_dict, observation_dim, config.resume)
+    offsets = formation_offsets(config.formation.name, config.n_robots).to(device)
+    desired = torch.cdist(offsets, offsets)  # d_ij of the template, for the formation error
+
+    # Policy and critic: the AFOR hierarchy (or DGNN's aggregation), one set for all robots.
+    actor, critic = make_afor_actor_critic(env, **dataclasses.asdict(config.model), device=device)
+
+    # Loss: clipped PPO over every robot, GAE per robot; Adam over actor and critic.
+    loss_module = make_loss_module(actor, critic, tc)
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=tc.lr)
+    scheduler = make_scheduler(optimizer, tc.schedule, tc.iterations)
+
+    # Collection: frames_per_batch team-steps per iteration, num_envs sub-envs in lockstep.
+    iteration, frames = (checkpoint["iteration"], checkpoint["frames"]) if checkpoint else (0, 0)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=tc.frames_per_batch,
+        total_frames=tc.iterations * tc.frames_per_batch - frames,
+        device=device,
+        storing_device=device,
+        # Trajectory ids are unused (GAE reads the done flags) and need no checkpointing.
+        track_traj_ids=False,
+        # The policy is not recurrent: the env stays as built (no InitTracker appended).
+        auto_register_policy_transforms=False,
+    )
+    replay_buffer = ReplayBuffer(
+        storage=LazyTensorStorage(tc.frames_per_batch, device=device),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=tc.minibatch_size,
+    )
+    tracker = SuccessTracker(tc.num_envs, config.n_robots, device)
+    if checkpoint is not None:
+        restore_training_state(
+            checkpoint,
+            actor=actor,
+            critic=critic,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            env=env,
+            collector=collector,
+            replay_buffer=replay_buffer,
+            tracker=tracker,
+        )
+        log.info("resumed %s at iteration %d, %d frames", config.resume, iteration, frames)
+    run_log = RunLog(run_dir, config.logger, checkpoint["history"] if checkpoint else [])
+    checkpoint_path = run_dir / CHECKPOINT_NAME
+
+    row = run_log.history[-1] if run_log.history else {}  # a finished run resumed: its last row
+    progress = tqdm(total=tc.iterations * tc.frames_per_batch, initial=frames, unit="frame")
+    last_sr = last_eval_sr = math.nan
+    interrupt = InterruptFlag()
+    tick = time.perf_counter()
+    try:
+        for batch in collector:
+            # GAE over [B, T], per robot.
+            expand_done_to_agents(batch, config.n_robots)
+            with torch.no_grad():
+                loss_module.value_estimator(
+                    batch,
+                    params=loss_module.critic_network_params,
+                    target_params=loss_module.target_critic_network_params,
+                )
+            replay_buffer.extend(batch.reshape(-1))
+
+            # PPO epochs over minibatches of whole teams.
+            lr = scheduler.get_last_lr()[0]
+            loss_logs = []
+            for _ in range(tc.epochs):
+                for _ in range(tc.frames_per_batch // tc.minibatch_size):
+                    loss_td = loss_module(replay_buffer.sample())
+                    loss = sum(loss_td[key] for key in LOSS_TERMS)
+                    loss.backward()
+                    grad_norm = torch.nn.utils.clip_grad_norm_(
+                        loss_module.parameters(), tc.max_grad_norm
+                    )
+                    optimizer.step()
+                    optimizer.zero_grad()
+                    loss_logs.append(
+                        loss_td.select(*LOSS_METRICS).detach().set("grad_norm", grad_norm)
+                    )
+            scheduler.step()
+            collector.update_policy_weights_()
+            iteration += 1
+            frames += batch.numel()
+
+            # Metrics of the iteration.
+            successes = tracker.update(batch)
+            losses = torch.stack(loss_logs)
+            now = time.perf_counter()
+            row = {
+                "iteration": iteration,
+                "frames": frames,
+                "time/iteration_s": now - tick,
+                "time/fps": batch.numel() / (now - tick),
+                "optim/lr": lr,
+                "train/reward": batch["next", "agents", "reward"].mean().item(),
+                **{
+                    f"train/term/{term}": batch["next", "agents", "info", term].mean().item()
+                    for term in REWARD_TERMS
+                },
+                "train/episodes": successes.shape[0],
+                "train/sr": _mean(successes),
+                "train/team_success": _mean(successes.all(-1)),
+                **{name: losses[key].mean().item() for key, name in LOSS_METRICS.items()},
+                "optim/grad_norm": losses["grad_norm"].mean().item(),
+            }
+            if (tc.eval_every and iteration % tc.eval_every == 0) or iteration == tc.iterations:
+                metrics = evaluate(
+                    eval_env, actor, config.env.max_steps, desired, config.seed + EVAL_SEED_OFFSET
+                )
+                row.update({f"eval/{name}": value for name, value in metrics.items()})
+                log.info(
+                    "iteration %d, %d frames: eval SR %.3f, team success %.3f, formation "
+                    "error %.3f m",
+                    iteration,
+                    frames,
+                    metrics["sr"],
+                    metrics["team_success"],
+                    metrics["formation_error"],
+                )
+            run_log.log(row)
+            last_sr = row["train/sr"] if successes.numel() else last_sr
+            last_eval_sr = row.get("eval/sr", last_eval_sr)
+            progress.set_postfix(
+                reward=f"{row['train/reward']:.3f}",
+                sr=f"{last_sr:.2f}",
+                eval_sr=f"{last_eval_sr:.2f}",
+                refresh=False,
+            )
+            progress.update(batch.numel())
+
+            # Checkpoint at the end of an iteration: the state is consistent there.
+            if (
+                iteration % tc.checkpoint_every == 0
+                or iteration == tc.iterations
+                or (interrupt.requested)
+            ):
+                state = capture_training_state(
+                    config=config_dict,
+                    iteration=iteration,
+                    frames=frames,
+                    actor=actor,
+                    critic=critic,
+                    optimizer=optimizer,
+                    scheduler=scheduler,
+                    env=env,
+                    collector=collector,
+                    replay_buffer=replay_buffer,
+                    tracker=tracker,
+                    history=run_log.history,
+                )
+                save_checkpoint(state, checkpoint_path)
+            if interrupt.requested:
+                log.warning(
+                    "interrupted; %s holds iteration %d (%d frames): continue with resume=%s",
+                    checkpoint_path,
+                    iteration,
+                    frames,
+                    checkpoint_path,
+                )
+                raise KeyboardInterrupt
+            tick = time.perf_counter()
+    finally:
+        interrupt.restore()
+        progress.close()
+        collector.shutdown()
+        if run_log.history:
+            run_log.plot()
+        run_log.close()
+    return row
+
+
+@hydra.main(config_path=str(config_dir()), config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """``python -m afor_trl.train [overrides]``; outputs in Hydra's run directory. A bad
+    config value exits with status 2 and its message, Ctrl-C with 130 after the checkpoint."""
+    try:
+        train(cfg, HydraConfig.get().runtime.output_dir)
+    except ConfigError as err:
+        log.error("%s", err)
+        sys.exit(EXIT_BAD_CONFIG)
+    except KeyboardInterrupt:
+        sys.exit(EXIT_INTERRUPTED)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,195 @@
+"""Frames per second of whole PPO iterations: AFOR on the corridor env, and TorchRL's MAPPO
+recipe on VMAS ``navigation`` (when ``vmas`` is installed), with the same settings.
+
+One iteration = collect 6,000 frames (60 sub-envs × 100 steps), GAE, 10 epochs of 400-frame
+minibatches (150 Adam steps), as TorchRL's ``sota-implementations/multiagent/mappo_ippo.yaml``.
+Both run the same loop, built from the training script's own pieces (``make_loss_module``,
+``expand_done_to_agents``); evaluation, metrics and checkpoints are left out. Prints the median
+over the timed iterations. On a machine shared with other work, set ``OMP_NUM_THREADS=1``.
+
+    python benchmarks/train_throughput.py [--iterations 3] [--warmup 1] [--no-vmas]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import logging
+import statistics
+import time
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import EnvBase
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+from afor_trl.config import TrainConfig, compose_config, validate
+from afor_trl.modules import make_afor_actor_critic
+from afor_trl.train import expand_done_to_agents, make_env, make_loss_module
+
+# The MAPPO recipe's PPO settings, and the AFOR modules and features these figures were first
+# measured with (results/train_throughput.md), rather than whatever the defaults are now.
+AFOR_OVERRIDES = [
+    "train.epochs=10",
+    "train.minibatch_size=400",
+    "model.encoder_cells=[128,128,128]",
+    "model.latent_dim=128",
+    "model.head_cells=128",
+    "model.message_cells=128",
+    "env.features=invariant",
+    "env.n_rays=0",
+]
+VMAS_AGENTS = 5
+VMAS_MAX_STEPS = 100
+MAPPO_CELLS = 256  # mappo_ippo.py: depth 2, 256 cells, Tanh
+
+
+def iteration_seconds(
+    env: EnvBase,
+    actor: ProbabilisticActor,
+    critic: nn.Module,
+    tc: TrainConfig,
+    n_agents: int,
+    iterations: int,
+) -> list[float]:
+    """Wall-clock seconds of each of ``iterations`` PPO iterations (collection included)."""
+    loss_module = make_loss_module(actor, critic, tc)
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=tc.lr)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=tc.frames_per_batch,
+        total_frames=iterations * tc.frames_per_batch,
+        track_traj_ids=False,
+        auto_register_policy_transforms=False,
+    )
+    replay_buffer = ReplayBuffer(
+        storage=LazyTensorStorage(tc.frames_per_batch),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=tc.minibatch_size,
+    )
+    seconds, tick = [], time.perf_counter()
+    for batch in collector:
+        expand_done_to_agents(batch, n_agents)
+        with torch.no_grad():
+            loss_module.value_estimator(
+                batch,
+                params=loss_module.critic_network_params,
+                target_params=loss_module.target_critic_network_params,
+            )
+        replay_buffer.extend(batch.reshape(-1))
+        for _ in range(tc.epochs):
+            for _ in range(tc.frames_per_batch // tc.minibatch_size):
+                loss_td = loss_module(replay_buffer.sample())
+                loss = loss_td["loss_objective"] + loss_td["loss_critic"] + loss_td["loss_entropy"]
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(loss_module.parameters(), tc.max_grad_norm)
+                optimizer.step()
+                optimizer.zero_grad()
+        collector.update_policy_weights_()
+        now = time.perf_counter()
+        seconds.append(now - tick)
+        tick = now
+    collector.shutdown()
+    return seconds
+
+
+def afor_setup() -> tuple[EnvBase, ProbabilisticActor, nn.Module, TrainConfig, int]:
+    """AFOR, wedge of 5, narrowing corridor, with :data:`AFOR_OVERRIDES`."""
+    config = validate(compose_config(AFOR_OVERRIDES))
+    env = make_env(config, config.train.num_envs, seed=0)
+    actor, critic = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+    return env, actor, critic, config.train, config.n_robots
+
+
+def vmas_mappo_setup(tc: TrainConfig) -> tuple[EnvBase, ProbabilisticActor, nn.Module]:
+    """TorchRL's MAPPO recipe on VMAS navigation: shared-parameter MultiAgentMLP actor,
+    centralised MultiAgentMLP critic."""
+    from torchrl.envs.libs.vmas import VmasEnv
+
+    env = VmasEnv(
+        scenario="navigation",
+        num_envs=tc.frames_per_batch // VMAS_MAX_STEPS,
+        continuous_actions=True,
+        max_steps=VMAS_MAX_STEPS,
+        device="cpu",
+        seed=0,
+        n_agents=VMAS_AGENTS,
+    )
+    obs_dim = env.observation_spec["agents", "observation"].shape[-1]
+    action_spec = env.full_action_spec_unbatched[env.action_key]
+
+    def mlp(n_outputs: int, centralised: bool) -> MultiAgentMLP:
+        return MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=n_outputs,
+            n_agents=VMAS_AGENTS,
+            centralised=centralised,
+            share_params=True,
+            depth=2,
+            num_cells=MAPPO_CELLS,
+            activation_class=nn.Tanh,
+        )
+
+    actor = ProbabilisticActor(
+        module=TensorDictModule(
+            nn.Sequential(mlp(2 * action_spec.shape[-1], False), NormalParamExtractor()),
+            in_keys=[("agents", "observation")],
+            out_keys=[("agents", "loc"), ("agents", "scale")],
+        ),
+        spec=action_spec,
+        in_keys=[("agents", "loc"), ("agents", "scale")],
+        out_keys=[env.action_key],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=True,
+    )
+    critic = ValueOperator(
+        mlp(1, True), in_keys=[("agents", "observation")], out_keys=[("agents", "state_value")]
+    )
+    return env, actor, critic
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iterations", type=int, default=3, help="timed iterations")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed iterations first")
+    parser.add_argument("--no-vmas", action="store_true", help="AFOR only")
+    args = parser.parse_args()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # keeps its INFO lines out of the table
+    torch.manual_seed(0)
+
+    env, actor, critic, tc, n_robots = afor_setup()
+    setups = {f"AFOR, corridor env, wedge of {n_robots}": (env, actor, critic, n_robots)}
+    if not args.no_vmas and importlib.util.find_spec("vmas") is not None:
+        setups[f"MAPPO (TorchRL recipe), VMAS navigation, {VMAS_AGENTS} agents"] = (
+            *vmas_mappo_setup(tc),
+            VMAS_AGENTS,
+        )
+
+    print(
+        f"PPO iteration: {tc.frames_per_batch} frames, {tc.epochs} epochs of "
+        f"{tc.minibatch_size}-frame minibatches; torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads; median of {args.iterations} iterations after "
+        f"{args.warmup} warm-up\n"
+    )
+    print("| setup | s / iteration | frames / s |")
+    print("|---|---:|---:|")
+    fps = {}
+    for name, (env, actor, critic, n_agents) in setups.items():
+        seconds = iteration_seconds(env, actor, critic, tc, n_agents, args.warmup + args.iterations)
+        median = statistics.median(seconds[args.warmup :])
+        fps[name] = tc.frames_per_batch / median
+        print(f"| {name} | {median:.2f} | {fps[name]:,.0f} |")
+    if len(fps) == 2:
+        afor, mappo = fps.values()
+        print(f"\nAFOR / MAPPO-on-VMAS throughput ratio: {afor / mappo:.2f}")
+
+
+if __name__ == "__main__":
+    main()

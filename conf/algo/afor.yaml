@@ -1,0 +1,7 @@
+# AFOR (SPEC §5): classic rewards + gap use + spring-damper R_adapt, AFOR message passing.
+name: afor
+aggregation: afor
+reward:
+  gap: 2.0
+  adapt_weight: 3.0
+  alpha: 0.6666666666666666  # 2/3: the authors' spring weight 2, damper 1

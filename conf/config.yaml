@@ -1,0 +1,45 @@
+# Training config of `python -m afor_trl.train` (schema: afor_trl/config.py, validated at start).
+#   python -m afor_trl.train formation=circle n_robots=7
+#   python -m afor_trl.train algo=dgnn corridor=random train.total_frames=1_000_000
+#   python -m afor_trl.train -m formation=circle,wedge,line n_robots=3,5,7 seed=0,1
+#   python -m afor_trl.train resume=outputs/<run>/checkpoint.pt <the run's own overrides>
+defaults:
+  - config_schema
+  - formation: wedge
+  - corridor: narrowing
+  - algo: afor
+  - model: gnn
+  - train: default
+  - _self_
+
+n_robots: 5
+seed: 0
+device: cpu  # or cuda, cuda:1; refused at start when CUDA is not available
+resume: null  # path of a checkpoint.pt: continues that run exactly (same overrides needed)
+logger: csv  # csv | tensorboard | none
+
+# Simulator options (envs.scenario.ScenarioConfig); the reward weights come from algo.reward.
+env:
+  max_steps: 750  # [ref] 37.5 s episodes
+  # A feature set of envs.scenario.FEATURE_SETS or a list of features: here the translation-
+  # invariant set plus range rays, so that a robot sees a narrowing before it reaches it.
+  features:
+    - goal_relative
+    - velocity
+    - wall_distance
+    - wall_vector
+    - waypoint_direction
+    - slot_offset
+    - rays
+  n_rays: 8
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}_${formation.name}_${corridor.name}_n${n_robots}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [resume]

@@ -1,0 +1,2 @@
+# SPEC §2 / paper Fig. 1: open space, one long narrow straight section, open space.
+name: bridge

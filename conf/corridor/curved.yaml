@@ -1,0 +1,2 @@
+# SPEC §2 / paper Fig. 6: an S-shaped centreline with several narrow parts.
+name: curved

@@ -1,0 +1,10 @@
+# Keyword arguments of afor_trl.modules.make_afor_actor_critic. The paper gives no widths; the
+# tuning runs used 64.
+comm_radius: 2.0  # m; covers a team of 5 in any formation, stays local for larger teams
+aggregation: ${algo.aggregation}  # the method's own unless overridden
+normalize_by_degree: false  # the paper's plain neighbour sum
+shared_trunk: false  # separate actor and critic trunks
+encoder_cells: [64, 64, 64]  # + the output layer: the paper's four linear layers
+latent_dim: 64
+head_cells: 64
+message_cells: 64  # DGNN's message MLP only

@@ -1,0 +1,21 @@
+# PPO settings. Frames are team-steps (one sub-env step, all robots), as the collector counts.
+# Settings of the tuning runs on the default task (wedge of 5, narrowing): 4 epochs of 1,000-frame
+# minibatches per 6,000-frame batch take 1.3 s per iteration on one CPU thread, against 6.8 s with
+# the settings of TorchRL's MAPPO recipe (10 epochs of 400) and 128-wide modules.
+total_frames: 3_000_000
+frames_per_batch: 6_000
+num_envs: 60  # 100 steps per sub-env per batch
+epochs: 4
+minibatch_size: 1_000
+lr: 5.0e-4
+schedule: linear  # linear | cosine | constant
+clip_epsilon: 0.2
+gamma: 0.99
+lmbda: 0.95
+entropy_coef: 1.0e-3  # with 1e-4 the entropy fell below 0 within 100 iterations
+critic_coef: 1.0
+normalize_advantage: true
+max_grad_norm: 1.0
+eval_every: 25  # iterations; 0: only after the last one
+eval_episodes: 100
+checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C

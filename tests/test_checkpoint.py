@@ -1,0 +1,102 @@
+"""Tests for training checkpoints (``afor_trl.checkpoint``): simulator state, files, checks."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import afor_trl.checkpoint
+from afor_trl.checkpoint import (
+    FORMAT_VERSION,
+    check_compatible,
+    load_checkpoint,
+    load_simulator_state,
+    save_checkpoint,
+    simulator_state,
+)
+from afor_trl.config import ConfigError
+from envs import CorridorFormationSim
+
+B, N = 4, 3
+
+
+def run(sim: CorridorFormationSim, actions: torch.Tensor) -> list[torch.Tensor]:
+    """Steps ``sim`` through ``actions`` ``[T, B, n, 2]``, resetting ended sub-envs as a
+    collector does; returns what a policy and the rewards would see at each step."""
+    seen = []
+    for action in actions:
+        reward, terminated, truncated = sim.step(action)
+        seen += [sim.observation().clone(), reward.clone()]
+        sim.reset(terminated | truncated)
+        seen.append(sim.observation().clone())
+    return seen
+
+
+@pytest.mark.parametrize("corridor", ["narrowing", "random"])
+def test_simulator_state_restores_the_middle_of_episodes(corridor):
+    # Random corridors are redrawn (in place) at each reset, from the sim's generator.
+    sim = CorridorFormationSim(B, N, "wedge", corridor, seed=3, max_steps=7)
+    g = torch.Generator().manual_seed(0)
+    actions = torch.rand(40, B, N, 2, generator=g) * 2 - 1
+    run(sim, actions[:10])
+    state = simulator_state(sim)
+    expected = run(sim, actions[10:])
+
+    fresh = CorridorFormationSim(B, N, "wedge", corridor, seed=99, max_steps=7)
+    load_simulator_state(fresh, state)
+    assert all(torch.equal(a, b) for a, b in zip(run(fresh, actions[10:]), expected, strict=True))
+    # The saved state is a copy: running on did not change it.
+    again = CorridorFormationSim(B, N, "wedge", corridor, seed=99, max_steps=7)
+    load_simulator_state(again, state)
+    assert all(torch.equal(a, b) for a, b in zip(run(again, actions[10:]), expected, strict=True))
+
+
+def test_simulator_state_of_another_simulator_is_refused():
+    state = simulator_state(CorridorFormationSim(B, N, seed=0))
+    state["no_such_attribute"] = torch.zeros(1)
+    with pytest.raises(ValueError, match="no_such_attribute"):
+        load_simulator_state(CorridorFormationSim(B, N, seed=0), state)
+
+
+def test_save_is_atomic(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint({"format_version": FORMAT_VERSION, "iteration": 1}, path)
+
+    def crash(obj, f, *args, **kwargs):
+        with open(f, "wb") as file:
+            file.write(b"half a checkp")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(afor_trl.checkpoint.torch, "save", crash)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint({"format_version": FORMAT_VERSION, "iteration": 2}, path)
+    assert load_checkpoint(path, "cpu")["iteration"] == 1
+
+
+def test_load_refuses_files_that_are_not_checkpoints(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="not a readable checkpoint"):
+        load_checkpoint(junk, "cpu")
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(2)}, other)
+    with pytest.raises(ConfigError, match="format_version"):
+        load_checkpoint(other, "cpu")
+
+
+def test_check_compatible_names_every_difference():
+    config = {"n_robots": 5, "algo": {"name": "afor", "reward": {"alpha": 0.5}}, "logger": "csv"}
+    state = {"config": config, "observation_dim": 11}
+    check_compatible(state, {**config, "logger": "none", "device": "cuda"}, 11, "ck.pt")
+    ours = {"n_robots": 7, "algo": {"name": "bl", "reward": {"alpha": 1.0}}, "logger": "csv"}
+    with pytest.raises(ConfigError) as info:
+        check_compatible(state, ours, 13, "ck.pt")
+    message = str(info.value)
+    for difference in (
+        "n_robots: checkpoint 5, this run 7",
+        "algo.name: checkpoint 'afor', this run 'bl'",
+        "algo.reward.alpha: checkpoint 0.5, this run 1.0",
+        "observation size: checkpoint 11, this run 13",
+    ):
+        assert difference in message
+    assert "logger" not in message

@@ -1,0 +1,178 @@
+"""Tests for the Hydra configs in ``conf/`` and their schemas (``afor_trl.config``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from omegaconf import OmegaConf
+
+import afor_trl.train
+from afor_trl.config import (
+    Config,
+    ConfigError,
+    LoggerKind,
+    Schedule,
+    compose_config,
+    config_dir,
+    validate,
+)
+from afor_trl.modules import AGGREGATIONS
+from envs import CORRIDORS, FORMATIONS, RewardConfig
+from envs.scenario import FEATURE_SETS, ScenarioConfig
+
+
+def group_options(group: str) -> set[str]:
+    return {p.stem for p in (config_dir() / group).glob("*.yaml")}
+
+
+def test_default_config_is_afor_wedge_of_five_in_the_narrowing():
+    config = validate(compose_config())
+    assert isinstance(config, Config)
+    assert (config.formation.name, config.corridor.name, config.n_robots) == (
+        "wedge",
+        "narrowing",
+        5,
+    )
+    assert config.algo.name == config.model.aggregation == "afor"
+    assert config.algo.reward == RewardConfig()  # AFOR's weights are the simulator's defaults
+    assert config.train.schedule is Schedule.linear
+    assert config.logger is LoggerKind.csv
+    assert config.resume is None
+
+
+def test_env_options_are_the_simulators():
+    options = validate(compose_config()).env.options()
+    assert set(options) == {f.name for f in dataclasses.fields(ScenarioConfig)} - {"reward"}
+    assert options["max_steps"] == ScenarioConfig.max_steps  # [ref] 750 steps
+    # The invariant features plus range rays.
+    assert options["features"] == (*FEATURE_SETS["invariant"], "rays")
+    assert options["n_rays"] == 8
+    defaults = ScenarioConfig()
+    for name in ("radius", "v_max", "a_max", "dt", "start_jitter", "ray_range"):
+        assert options[name] == getattr(defaults, name), name
+
+
+@pytest.mark.parametrize(
+    ("algo", "aggregation", "gap", "spring", "damper"),
+    [
+        ("afor", "afor", 2.0, 2.0, 1.0),  # the authors' spring 2, damper 1
+        ("bl", "afor", 2.0, 3.0, 0.0),  # alpha = 1: spring only
+        ("dgnn", "dgnn", 0.0, 0.0, 0.0),  # classic rewards only
+    ],
+)
+def test_methods_differ_only_in_reward_weights_and_aggregation(
+    algo, aggregation, gap, spring, damper
+):
+    config = validate(compose_config([f"algo={algo}"]))
+    weights = config.algo.reward.weights()
+    assert weights["gap"] == gap
+    assert weights["spring"] == pytest.approx(spring)
+    assert weights["damper"] == pytest.approx(damper)
+    classic = ("progress", "goal", "robot_collision", "wall_collision")
+    assert {k: weights[k] for k in classic} == {k: RewardConfig().weights()[k] for k in classic}
+    assert config.model.aggregation == aggregation
+    reference = validate(compose_config())
+    assert config.model.comm_radius == reference.model.comm_radius
+    assert config.train == reference.train
+
+
+def test_model_aggregation_can_be_overridden_apart_from_the_algo():
+    config = validate(compose_config(["algo=afor", "model.aggregation=dgnn"]))
+    assert (config.algo.aggregation, config.model.aggregation) == ("afor", "dgnn")
+
+
+def test_every_preset_has_a_group_option_and_back():
+    assert group_options("formation") == set(FORMATIONS)
+    assert group_options("corridor") == set(CORRIDORS)
+    assert {validate(compose_config([f"algo={a}"])).algo.aggregation for a in ["afor", "dgnn"]} == (
+        set(AGGREGATIONS)
+    )
+    for formation in FORMATIONS:
+        assert validate(compose_config([f"formation={formation}"])).formation.name == formation
+    for corridor in CORRIDORS:
+        assert validate(compose_config([f"corridor={corridor}"])).corridor.name == corridor
+
+
+def test_smoke_budget_is_two_iterations():
+    train = validate(compose_config(["train=smoke"])).train
+    assert train.iterations == 2
+    assert train.frames_per_batch // train.num_envs == 50
+
+
+@pytest.mark.parametrize(
+    ("overrides", "names"),
+    [
+        (["n_robots=1"], ["n_robots", "got 1"]),
+        (["train.lr=-1"], ["train", "lr", "-1"]),
+        (["train.lr=nan"], ["train", "lr"]),
+        (["train.gamma=0"], ["train", "gamma"]),
+        (["train=smoke", "train.minibatch_size=1000"], ["minibatch_size=1000", "400"]),
+        (["train=smoke", "train.minibatch_size=300"], ["multiple of minibatch_size=300"]),
+        (["train=smoke", "train.frames_per_batch=404"], ["frames_per_batch=404", "num_envs=8"]),
+        (["train=smoke", "train.total_frames=100"], ["total_frames=100"]),
+        (["algo.reward.alpha=2"], ["algo.reward", "alpha", "2.0"]),
+        (["algo.reward.progress=-4"], ["algo.reward", "progress"]),
+        (["algo.aggregation=mean"], ["algo", "aggregation", "mean"]),
+        (["model.comm_radius=0"], ["model", "comm_radius"]),
+        (["model.encoder_cells=[]"], ["model", "encoder_cells"]),
+        (["formation.name=hexagon"], ["formation", "hexagon"]),
+        (["corridor.name=maze"], ["corridor", "maze"]),
+        (["env.features=foo"], ["env", "foo"]),
+        (["env.max_steps=0"], ["env", "max_steps"]),
+        (["resume=/no/such/checkpoint.pt"], ["resume", "/no/such/checkpoint.pt"]),
+        (["device=tpu9"], ["device", "tpu9"]),
+    ],
+)
+def test_bad_values_fail_naming_the_key(overrides, names):
+    with pytest.raises(ConfigError) as info:
+        validate(compose_config(overrides))
+    for name in names:
+        assert name in str(info.value)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")
+def test_cuda_without_cuda_fails_with_a_clear_message():
+    with pytest.raises(ConfigError, match="device='cuda' but CUDA is not available"):
+        validate(compose_config(["device=cuda"]))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "exception", "names"),
+    [
+        (["formation=hexagon"], MissingConfigException, ["formation/hexagon"]),
+        (["corridor=maze"], MissingConfigException, ["corridor/maze"]),
+        (["train.lrr=1"], ConfigCompositionException, ["train.lrr"]),
+        (["train.lr=abc"], ConfigCompositionException, ["train.lr=abc"]),
+        (["logger=foo"], ConfigCompositionException, ["logger=foo"]),
+        (["train.schedule=step"], ConfigCompositionException, ["train.schedule=step"]),
+        (["n_robots=five"], ConfigCompositionException, ["n_robots=five"]),
+    ],
+)
+def test_unknown_keys_and_wrong_types_fail_while_composing(overrides, exception, names):
+    with pytest.raises(exception) as info:
+        compose_config(overrides)
+    for name in names:
+        assert name in str(info.value)
+
+
+def test_a_bad_value_fails_before_any_env_is_built(monkeypatch, tmp_path):
+    def refuse(*args, **kwargs):
+        raise AssertionError("an env was built before the config was checked")
+
+    monkeypatch.setattr(afor_trl.train, "CorridorFormationEnv", refuse)
+    with pytest.raises(ConfigError, match="n_robots"):
+        afor_trl.train.train(compose_config(["n_robots=1"]), tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_slurm_launcher_is_documented_and_extends_submitit():
+    path = config_dir() / "hydra" / "launcher" / "slurm.yaml"
+    text = path.read_text()
+    assert text.startswith("# @package hydra.launcher")
+    assert "pip install hydra-submitit-launcher" in text
+    launcher = OmegaConf.load(path)
+    assert list(launcher.defaults) == ["submitit_slurm"]
+    assert launcher.gpus_per_node == 1

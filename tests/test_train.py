@@ -1,0 +1,269 @@
+"""Tests for the training entry point (``afor_trl.train``): runs with tiny budgets."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from afor_trl.config import ConfigError, Schedule, TrainConfig, compose_config, validate
+from afor_trl.env import CorridorFormationEnv
+from afor_trl.modules import make_afor_actor_critic
+from afor_trl.run_log import METRICS, RunLog
+from afor_trl.train import (
+    expand_done_to_agents,
+    make_env,
+    make_loss_module,
+    make_scheduler,
+    train,
+)
+
+REPO = Path(__file__).resolve().parent.parent
+# Two iterations of 400 frames (8 sub-envs × 50 steps), 2 epochs of 4 minibatches of 100.
+SMOKE = ["train=smoke", "env.max_steps=50"]
+SMALL_MODEL = ["model.encoder_cells=[32,32,32]", "model.latent_dim=32", "model.head_cells=32"]
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv", newline="") as file:
+        return list(csv.DictReader(file))
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory) -> tuple[Path, dict[str, float]]:
+    run_dir = tmp_path_factory.mktemp("smoke")
+    return run_dir, train(compose_config(SMOKE), run_dir)
+
+
+def test_smoke_run_writes_metrics_with_finite_losses(smoke_run):
+    run_dir, last = smoke_run
+    rows = read_metrics(run_dir)
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    assert [int(r["frames"]) for r in rows] == [400, 800]
+    assert list(rows[0]) == list(METRICS)
+    for row in rows:
+        for name in ("loss/objective", "loss/critic", "loss/entropy", "optim/grad_norm"):
+            assert math.isfinite(float(row[name])), name
+        assert 0.0 <= float(row["eval/sr"]) <= 1.0
+        assert float(row["eval/formation_error"]) >= 0.0
+        assert float(row["eval/episode_steps"]) == 50  # no team arrives in 50 steps
+        # Every sub-env ends an episode at step 50, i.e. in each batch.
+        assert int(row["train/episodes"]) == 8
+    # Linear schedule over two iterations: full LR, then half.
+    assert [float(r["optim/lr"]) for r in rows] == pytest.approx([5e-4, 2.5e-4])
+    assert last["iteration"] == 2 and last["loss/critic"] == pytest.approx(
+        float(rows[-1]["loss/critic"])
+    )
+    assert (run_dir / "learning_curve.png").stat().st_size > 10_000
+
+
+def test_smoke_run_writes_a_loadable_checkpoint(smoke_run):
+    run_dir, _ = smoke_run
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert (state["iteration"], state["frames"]) == (2, 800)
+    assert state["config"]["n_robots"] == 5 and state["config"]["train"]["schedule"] == "linear"
+    assert len(state["history"]) == 2
+    config = validate(compose_config(SMOKE))
+    env = make_env(config, 2, seed=0)
+    actor, critic = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+    actor.load_state_dict(state["actor"])
+    critic.load_state_dict(state["critic"])
+    assert state["optimizer"]["state"]  # Adam moments after 16 updates
+    assert state["scheduler"]["last_epoch"] == 2
+
+
+@pytest.mark.parametrize(
+    ("overrides", "diff"),
+    [
+        (["n_robots=3"], "n_robots: checkpoint 5, this run 3"),
+        (["algo=bl"], "algo.reward.alpha: checkpoint 0.6666666666666666, this run 1.0"),
+        (["env.features=paper"], "observation size: checkpoint 19, this run 7"),
+    ],
+)
+def test_resume_from_another_setup_fails_before_training(smoke_run, tmp_path, overrides, diff):
+    checkpoint = smoke_run[0] / "checkpoint.pt"
+    with pytest.raises(ConfigError, match="cannot resume") as info:
+        train(compose_config([*SMOKE, *overrides, f"resume={checkpoint}"]), tmp_path)
+    assert diff in str(info.value)
+    assert not (tmp_path / "metrics.csv").exists()
+
+
+def test_resume_continues_exactly_as_if_never_stopped(tmp_path, monkeypatch):
+    overrides = [*SMOKE, *SMALL_MODEL, "env.max_steps=30", "train.total_frames=1600"]
+    overrides += ["train.eval_every=2", "train.checkpoint_every=10"]
+    train(compose_config(overrides), tmp_path / "straight")
+
+    # Ctrl-C during iteration 3: the run ends that iteration, saves it and stops.
+    log = RunLog.log
+
+    def interrupt_third(self, row):
+        if row["iteration"] == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+        log(self, row)
+
+    monkeypatch.setattr(RunLog, "log", interrupt_third)
+    with pytest.raises(KeyboardInterrupt):
+        train(compose_config(overrides), tmp_path / "interrupted")
+    monkeypatch.undo()
+    interrupted = torch.load(tmp_path / "interrupted" / "checkpoint.pt", weights_only=True)
+    assert interrupted["iteration"] == 3
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+    checkpoint = tmp_path / "interrupted" / "checkpoint.pt"
+    train(compose_config([*overrides, f"resume={checkpoint}"]), tmp_path / "resumed")
+
+    straight = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    resumed = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)
+    assert (resumed["iteration"], resumed["frames"]) == (4, 1600)
+    for part in ("actor", "critic"):
+        for name, value in straight[part].items():
+            assert torch.equal(value, resumed[part][name]), f"{part}.{name}"
+
+    def untimed(rows):
+        return [{k: v for k, v in r.items() if not k.startswith("time/")} for r in rows]
+
+    rows = untimed(read_metrics(tmp_path / "resumed"))
+    assert rows == untimed(read_metrics(tmp_path / "straight"))
+    assert rows[1]["eval/sr"] != "" and rows[2]["eval/sr"] == ""
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["algo=dgnn", "model.shared_trunk=true", "logger=none"],
+        ["algo=bl", "formation=line", "n_robots=3", "train.schedule=cosine"],
+    ],
+)
+def test_one_iteration_of_other_setups(tmp_path, overrides):
+    overrides = [*SMOKE, *SMALL_MODEL, "train.total_frames=400", *overrides]
+    last = train(compose_config(overrides), tmp_path)
+    assert last["iteration"] == 1 and math.isfinite(last["loss/objective"])
+    assert (tmp_path / "checkpoint.pt").exists()
+    assert (tmp_path / "metrics.csv").exists() == ("logger=none" not in overrides)
+
+
+def test_gae_bootstraps_on_truncation_and_not_on_termination():
+    torch.manual_seed(0)
+    env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=3)
+    actor, critic = make_afor_actor_critic(env, comm_radius=2.0, latent_dim=16, head_cells=16)
+    gamma = 0.5
+    loss_module = make_loss_module(actor, critic, TrainConfig(gamma=gamma, lmbda=0.9))
+    with torch.no_grad():
+        data = env.rollout(3, actor)
+    # Both sub-envs are truncated at their 3rd step; call sub-env 0's a termination instead.
+    assert data["next", "truncated"][:, 2].all() and not data["next", "terminated"].any()
+    data["next", "terminated"][0, 2] = True
+    data["next", "truncated"][0, 2] = False
+    expand_done_to_agents(data, 3)
+    assert data["next", "agents", "terminated"].shape == (2, 3, 3, 1)
+    with torch.no_grad():
+        loss_module.value_estimator(
+            data,
+            params=loss_module.critic_network_params,
+            target_params=loss_module.target_critic_network_params,
+        )
+        last_next_value = critic(data["next"][:, 2].clone())["agents", "state_value"]
+    reward = data["next", "agents", "reward"][:, 2]
+    target = data["value_target"][:, 2]
+    torch.testing.assert_close(target[0], reward[0])  # terminated: no future
+    torch.testing.assert_close(target[1], reward[1] + gamma * last_next_value[1])
+
+
+@pytest.mark.parametrize(
+    ("schedule", "factors"),
+    [
+        (Schedule.linear, [1.0, 0.75, 0.5, 0.25]),
+        (Schedule.cosine, [1.0, 0.8535534, 0.5, 0.1464466]),
+        (Schedule.constant, [1.0, 1.0, 1.0, 1.0]),
+    ],
+)
+def test_lr_schedules_over_the_iterations(schedule, factors):
+    optimizer = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=2.0)
+    scheduler = make_scheduler(optimizer, schedule, iterations=4)
+    lrs = []
+    for _ in range(4):
+        lrs.append(scheduler.get_last_lr()[0])
+        optimizer.step()
+        scheduler.step()
+    assert lrs == pytest.approx([2.0 * f for f in factors])
+
+
+def cli(*overrides: str) -> list[str]:
+    return [sys.executable, "-m", "afor_trl.train", *overrides]
+
+
+def cli_env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(REPO), "HYDRA_FULL_ERROR": "0"}
+
+
+def test_cli_runs_end_to_end(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = [*SMOKE, "env.max_steps=20", "formation=circle", "n_robots=4"]
+    done = subprocess.run(
+        cli(*overrides, f"hydra.run.dir={run_dir}"),
+        cwd=tmp_path,
+        env=cli_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert [r["frames"] for r in read_metrics(run_dir)] == ["400", "800"]
+    resolved = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    assert (resolved.n_robots, resolved.formation.name, resolved.env.max_steps) == (4, "circle", 20)
+    assert (run_dir / "checkpoint.pt").exists() and (run_dir / "learning_curve.png").exists()
+
+
+def test_cli_bad_value_exits_with_its_message(tmp_path):
+    done = subprocess.run(
+        cli("train.lr=-1", f"hydra.run.dir={tmp_path / 'run'}"),
+        cwd=tmp_path,
+        env=cli_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2
+    assert "invalid config train: lr must be > 0, got -1.0" in done.stdout + done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_cli_ctrl_c_writes_a_usable_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = [*SMOKE, "train.total_frames=400000", "train.checkpoint_every=100000"]
+    proc = subprocess.Popen(
+        cli(*overrides, "train.eval_every=0", f"hydra.run.dir={run_dir}"),
+        cwd=tmp_path,
+        env=cli_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 2:
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    # The iteration under way when the signal came, finished and saved with every logged row.
+    assert state["iteration"] == len(read_metrics(run_dir)) >= 2
+    assert state["frames"] == 400 * state["iteration"]
+    assert len(state["history"]) == state["iteration"]
+    assert f"resume={run_dir / 'checkpoint.pt'}" in stderr + (run_dir / "train.log").read_text()
