@@ -105,21 +105,26 @@ class CorridorFormationEnv(EnvBase):
             done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=B, device=dev
         )
 
+    def _td(self, source: dict, batch_size: torch.Size) -> TensorDict:
+        # Every entry comes from the simulator with its shape and device known by construction,
+        # so the per-entry validation of the public constructor is skipped on this hot path.
+        return TensorDict._new_unsafe(source, batch_size=batch_size, device=self.device)
+
     def _agents_td(self, reward: torch.Tensor | None = None) -> TensorDict:
         sim = self.sim
         info = {k: t.unsqueeze(-1) for k, t in sim.reward_terms.items()}
         info["robot_collision_event"] = sim.robot_collision.unsqueeze(-1)
         info["wall_collision_event"] = sim.wall_collision.unsqueeze(-1)
         info["at_goal"] = sim.reached.unsqueeze(-1)
-        agent_batch = (*self.batch_size, self.n_robots)
+        agent_batch = torch.Size((*self.batch_size, self.n_robots))
         out = {
             "observation": sim.observation(),
             "position": sim.pos,
-            "info": TensorDict(info, batch_size=agent_batch, device=self.device),
+            "info": self._td(info, agent_batch),
         }
         if reward is not None:
             out["reward"] = reward.unsqueeze(-1)
-        return TensorDict(out, batch_size=agent_batch, device=self.device)
+        return self._td(out, agent_batch)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None
@@ -127,29 +132,27 @@ class CorridorFormationEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(self.batch_size)
         self.sim.reset(mask)
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        return TensorDict(
+        return self._td(
             {
                 "agents": self._agents_td(),
                 "done": false,
                 "terminated": false.clone(),
                 "truncated": false.clone(),
             },
-            batch_size=self.batch_size,
-            device=self.device,
+            self.batch_size,
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         reward, terminated, truncated = self.sim.step(tensordict.get(("agents", "action")))
         terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
-        return TensorDict(
+        return self._td(
             {
                 "agents": self._agents_td(reward),
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,
             },
-            batch_size=self.batch_size,
-            device=self.device,
+            self.batch_size,
         )
 
     def _set_seed(self, seed: int | None) -> None:

@@ -90,7 +90,8 @@ def _measure(kind: str, num_envs: int, n_robots: int, args: dict, out) -> None:
                 tds.append(td)
 
             def step(i: int) -> None:
-                env.step(tds[i % pool])
+                # As in a rollout: the input holds no "next" (step_mdp drops it).
+                env.step(tds[i % pool]).del_("next")
 
     if device.type == "cuda":
         torch.cuda.synchronize()
