@@ -47,83 +47,6 @@ RESUME_MAY_DIFFER = (
     "train.eval_episodes",
     "train.checkpoint_every",
 )
-# Leaves of the simulator state; other attributes (names, tuples of feature names) are settings.
-LEAF_TYPES = (torch.Tensor, torch.Generator, bool, int, float)
-DICT_VALUE_TYPES = (torch.Tensor, bool, int, float)
-
-
-# -------------------------------------------------------------------------------------------
-# simulator state
-#
-# The simulator has no state_dict, so its state is read off its attributes: every tensor,
-# generator and number, every dict of those, also inside the simulator's own (``envs.*``)
-# objects such as its Corridor. Tensors are restored in place where they can be, so that views
-# and buffers the simulator shares between attributes stay shared.
-
-
-def _is_leaf(value: Any) -> bool:
-    if isinstance(value, dict):
-        return all(isinstance(v, DICT_VALUE_TYPES) for v in value.values())
-    return isinstance(value, LEAF_TYPES)
-
-
-def _is_sim_object(value: Any) -> bool:
-    return type(value).__module__.split(".")[0] == "envs" and hasattr(value, "__dict__")
-
-
-def _walk(obj: Any, prefix: str = ""):
-    """Yields ``(dotted name, owner, attribute name, value)`` for each state leaf of ``obj``."""
-    for name, value in vars(obj).items():
-        if _is_leaf(value):
-            yield f"{prefix}{name}", obj, name, value
-        elif _is_sim_object(value):
-            yield from _walk(value, f"{prefix}{name}.")
-
-
-def _copy(value: Any) -> Any:
-    if isinstance(value, torch.Generator):
-        return value.get_state()
-    if isinstance(value, torch.Tensor):
-        return value.clone()
-    if isinstance(value, dict):
-        return {k: _copy(v) for k, v in value.items()}
-    return value
-
-
-def _copy_into(target: torch.Tensor, saved: torch.Tensor) -> bool:
-    """Copies ``saved`` into ``target`` in place; ``False`` where it cannot: another shape or
-    dtype, or an expanded tensor whose elements share memory."""
-    if (target.shape, target.dtype) != (saved.shape, saved.dtype):
-        return False
-    try:
-        target.copy_(saved)
-    except RuntimeError:
-        return False
-    return True
-
-
-def simulator_state(sim: Any) -> dict[str, Any]:
-    """A copy of the state of ``sim``: ``{dotted attribute name: tensor | number | dict}``,
-    generator states as uint8 tensors."""
-    return {key: _copy(value) for key, _, _, value in _walk(sim)}
-
-
-def load_simulator_state(sim: Any, state: dict[str, Any]) -> None:
-    """Sets the state of ``sim``, built with the same settings, to ``state`` (from
-    :func:`simulator_state`)."""
-    current = {key: (owner, name, value) for key, owner, name, value in _walk(sim)}
-    if current.keys() != state.keys():
-        raise ValueError(
-            "the checkpoint's simulator state does not fit this simulator (has its code changed "
-            f"since?); attributes that differ: {sorted(current.keys() ^ state.keys())}"
-        )
-    for key, saved in state.items():
-        owner, name, value = current[key]
-        if isinstance(value, torch.Generator):
-            value.set_state(saved.cpu())  # loaded onto the run's device
-        elif not (isinstance(value, torch.Tensor) and _copy_into(value, saved)):
-            setattr(owner, name, _copy(saved))
-
 
 # -------------------------------------------------------------------------------------------
 # whole training state
@@ -156,7 +79,7 @@ def capture_training_state(
         "critic": critic.state_dict(),
         "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(),
-        "simulator": simulator_state(env.sim),
+        "simulator": env.sim.state_dict(),
         # The observation the policy acts on next. TorchRL keeps it in the collector's private
         # carrier and does not serialise it ("runtime env state is not serialisable").
         "carrier": collector._carrier.to_dict(),
@@ -190,7 +113,7 @@ def restore_training_state(
     critic.load_state_dict(state["critic"])
     optimizer.load_state_dict(state["optimizer"])
     scheduler.load_state_dict(state["scheduler"])
-    load_simulator_state(env.sim, state["simulator"])
+    env.sim.load_state_dict(state["simulator"])
     carrier = collector._carrier
     carrier.update(TensorDict(state["carrier"], batch_size=carrier.batch_size))
     replay_buffer.sampler.load_state_dict(state["sampler"])

@@ -415,6 +415,63 @@ class CorridorFormationSim:
         return {k: t.t() for k, t in self._terms.items()}
 
     # ---------------------------------------------------------------------------------------
+    # state (for checkpoints)
+
+    _STATE = (
+        "_p",
+        "_v",
+        "_g",
+        "_wall_vec",
+        "_wall_dist",
+        "_reached",
+        "_robot_hit",
+        "_wall_hit",
+        "_waypoint",
+        "_reward",
+        "steps",
+        "start_centre",
+        "goal_centre",
+        "start_heading",
+        "goal_heading",
+        "_wp",
+        "_wd",
+        "_wnext",
+    )
+    _CORRIDOR_STATE = ("centreline", "widths", "world", "walls")
+
+    def state_dict(self) -> dict:
+        """A copy of everything that evolves: robots, episode counters, the corridors (redrawn
+        at reset for ``random``) and the generator. Load it into a sim built with the same
+        arguments to continue exactly where this one is."""
+        return {
+            "generator": self.generator.get_state(),
+            "robots": {k: getattr(self, k).clone() for k in self._STATE},
+            "terms": {k: t.clone() for k, t in self._terms.items()},
+            "corridor": {k: getattr(self.corridor, k).clone() for k in self._CORRIDOR_STATE},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores a :meth:`state_dict` of a sim built with the same arguments."""
+        mine = self.state_dict()
+        for part in ("robots", "terms", "corridor"):
+            for k, t in mine[part].items():
+                saved = state[part].get(k)
+                if saved is None or saved.shape != t.shape or saved.dtype != t.dtype:
+                    got = None if saved is None else (tuple(saved.shape), saved.dtype)
+                    raise ValueError(
+                        f"simulator state {part}.{k} does not fit this sim: expected "
+                        f"{(tuple(t.shape), t.dtype)}, got {got} (built with other arguments?)"
+                    )
+        self.generator.set_state(state["generator"].cpu())
+        for k in self._STATE:
+            setattr(self, k, state["robots"][k].to(self.device).clone())
+        self._terms = {k: t.to(self.device).clone() for k, t in state["terms"].items()}
+        for k in self._CORRIDOR_STATE:
+            setattr(self.corridor, k, state["corridor"][k].to(self.device).clone())
+        self._walls = WallTable(self.corridor.walls, self.n)
+        self._cache = {}
+
+    # ---------------------------------------------------------------------------------------
     # reset and step
 
     def reset(self, mask: Tensor | None = None) -> None:

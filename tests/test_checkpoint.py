@@ -10,9 +10,7 @@ from afor_trl.checkpoint import (
     FORMAT_VERSION,
     check_compatible,
     load_checkpoint,
-    load_simulator_state,
     save_checkpoint,
-    simulator_state,
 )
 from afor_trl.config import ConfigError
 from envs import CorridorFormationSim
@@ -39,23 +37,25 @@ def test_simulator_state_restores_the_middle_of_episodes(corridor):
     g = torch.Generator().manual_seed(0)
     actions = torch.rand(40, B, N, 2, generator=g) * 2 - 1
     run(sim, actions[:10])
-    state = simulator_state(sim)
+    state = sim.state_dict()
     expected = run(sim, actions[10:])
 
     fresh = CorridorFormationSim(B, N, "wedge", corridor, seed=99, max_steps=7)
-    load_simulator_state(fresh, state)
+    fresh.load_state_dict(state)
     assert all(torch.equal(a, b) for a, b in zip(run(fresh, actions[10:]), expected, strict=True))
     # The saved state is a copy: running on did not change it.
     again = CorridorFormationSim(B, N, "wedge", corridor, seed=99, max_steps=7)
-    load_simulator_state(again, state)
+    again.load_state_dict(state)
     assert all(torch.equal(a, b) for a, b in zip(run(again, actions[10:]), expected, strict=True))
 
 
 def test_simulator_state_of_another_simulator_is_refused():
-    state = simulator_state(CorridorFormationSim(B, N, seed=0))
-    state["no_such_attribute"] = torch.zeros(1)
-    with pytest.raises(ValueError, match="no_such_attribute"):
-        load_simulator_state(CorridorFormationSim(B, N, seed=0), state)
+    state = CorridorFormationSim(B, N + 1, seed=0).state_dict()
+    sim = CorridorFormationSim(B, N, seed=0)
+    before = sim.pos.clone()
+    with pytest.raises(ValueError, match="robots._p does not fit"):
+        sim.load_state_dict(state)
+    assert torch.equal(sim.pos, before)  # refused before anything was changed
 
 
 def test_save_is_atomic(tmp_path, monkeypatch):
