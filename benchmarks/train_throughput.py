@@ -32,11 +32,11 @@ from afor_trl.config import TrainConfig, compose_config, validate
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.train import expand_done_to_agents, make_env, make_loss_module
 
-# The MAPPO recipe's PPO settings, and the AFOR modules and features these figures were first
-# measured with (results/train_throughput.md), rather than whatever the defaults are now.
-AFOR_OVERRIDES = [
-    "train.epochs=10",
-    "train.minibatch_size=400",
+# The issue's PPO shape (TorchRL's MAPPO recipe); the AFOR modules and features are the shipped
+# defaults (conf/model/gnn.yaml, conf/config.yaml) unless --wide pins the 128-wide modules and
+# plain invariant features the first figures in results/train_throughput.md were taken with.
+PPO_OVERRIDES = ["train.epochs=10", "train.minibatch_size=400"]
+WIDE_OVERRIDES = [
     "model.encoder_cells=[128,128,128]",
     "model.latent_dim=128",
     "model.head_cells=128",
@@ -99,9 +99,13 @@ def iteration_seconds(
     return seconds
 
 
-def afor_setup() -> tuple[EnvBase, ProbabilisticActor, nn.Module, TrainConfig, int]:
-    """AFOR, wedge of 5, narrowing corridor, with :data:`AFOR_OVERRIDES`."""
-    config = validate(compose_config(AFOR_OVERRIDES))
+def afor_setup(
+    wide: bool = False, extra: list[str] | None = None
+) -> tuple[EnvBase, ProbabilisticActor, nn.Module, TrainConfig, int]:
+    """AFOR, wedge of 5, narrowing corridor, the shipped model with :data:`PPO_OVERRIDES`
+    (and :data:`WIDE_OVERRIDES` when ``wide``, then the Hydra overrides ``extra``)."""
+    overrides = PPO_OVERRIDES + (WIDE_OVERRIDES if wide else []) + (extra or [])
+    config = validate(compose_config(overrides))
     env = make_env(config, config.train.num_envs, seed=0)
     actor, critic = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
     return env, actor, critic, config.train, config.n_robots
@@ -160,12 +164,29 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3, help="timed iterations")
     parser.add_argument("--warmup", type=int, default=1, help="untimed iterations first")
     parser.add_argument("--no-vmas", action="store_true", help="AFOR only")
+    parser.add_argument(
+        "--wide", action="store_true", help="128-wide AFOR modules, invariant features, no rays"
+    )
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        help="more Hydra overrides for AFOR, e.g. model.shared_trunk=true",
+    )
     args = parser.parse_args()
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # keeps its INFO lines out of the table
     torch.manual_seed(0)
 
-    env, actor, critic, tc, n_robots = afor_setup()
-    setups = {f"AFOR, corridor env, wedge of {n_robots}": (env, actor, critic, n_robots)}
+    env, actor, critic, tc, n_robots = afor_setup(args.wide, args.set)
+    width = " ".join(["128-wide" if args.wide else "default", *args.set])
+    setups = {
+        f"AFOR ({width} modules), corridor env, wedge of {n_robots}": (
+            env,
+            actor,
+            critic,
+            n_robots,
+        )
+    }
     if not args.no_vmas and importlib.util.find_spec("vmas") is not None:
         setups[f"MAPPO (TorchRL recipe), VMAS navigation, {VMAS_AGENTS} agents"] = (
             *vmas_mappo_setup(tc),
