@@ -191,6 +191,7 @@ class TrainConfig:
     eval_every: int = 10  # iterations; 0: only after the last one
     eval_episodes: int = 100
     checkpoint_every: int = 10  # iterations; a checkpoint is always written at the end
+    stagger_episodes: bool = True  # first episodes truncated at random times (see the sim)
 
     def __post_init__(self) -> None:
         for name in (

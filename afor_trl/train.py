@@ -224,6 +224,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
         # The policy is not recurrent: the env stays as built (no InitTracker appended).
         auto_register_policy_transforms=False,
     )
+    if tc.stagger_episodes:  # after the collector's reset; a resumed run restores its own
+        env.sim.stagger_episodes()
     replay_buffer = ReplayBuffer(
         storage=LazyTensorStorage(tc.frames_per_batch, device=device),
         sampler=SamplerWithoutReplacement(),

@@ -523,6 +523,15 @@ class CorridorFormationSim:
         self._terms = {k: t.index_fill(-1, idx, 0.0) for k, t in self._terms.items()}
         self._cache = {}
 
+    def stagger_episodes(self) -> None:
+        """Spreads the sub-envs over the phases of an episode: each step counter is set to a
+        random offset in ``[0, max_steps)`` (from the sim's generator), so that the current
+        episodes end by truncation at different times. Sub-envs reset together otherwise stay
+        in lockstep, and every training batch would hold the same phase of every episode."""
+        self.steps = torch.randint(
+            0, self.cfg.max_steps, (self.num_envs,), generator=self.generator, device=self.device
+        )
+
     def _assign(self, idx: Tensor, **values) -> None:
         for name, value in values.items():
             t = getattr(self, name).clone()

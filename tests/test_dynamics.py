@@ -421,3 +421,20 @@ def test_bad_action_raises(action: torch.Tensor) -> None:
     with pytest.raises(ValueError, match="action"):
         sim.step(action)
     assert torch.equal(sim.pos, before) and sim.steps.tolist() == [0, 0]
+
+
+def test_stagger_episodes_spreads_truncation_over_time() -> None:
+    sim = CorridorFormationSim(64, 3, "line", "narrowing", seed=0, max_steps=20)
+    sim.stagger_episodes()
+    offsets = sim.steps.clone()
+    assert int(offsets.min()) >= 0 and int(offsets.max()) < 20
+    assert offsets.unique().numel() > 5
+    first_truncation = torch.full((64,), -1)
+    for t in range(20):
+        _, _, truncated = sim.step(torch.zeros(64, 3, 2))
+        first_truncation[truncated & (first_truncation < 0)] = t
+    # Each sub-env is truncated after exactly max_steps - offset steps.
+    assert torch.equal(first_truncation, 19 - offsets)
+    again = CorridorFormationSim(64, 3, "line", "narrowing", seed=0, max_steps=20)
+    again.stagger_episodes()
+    assert torch.equal(again.steps, offsets)  # from the seeded generator

@@ -19,3 +19,6 @@ max_grad_norm: 1.0
 eval_every: 25  # iterations; 0: only after the last one
 eval_episodes: 100
 checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C
+# Start the training sub-envs at random points of an episode (their first episodes are truncated
+# early), so that each batch mixes early and late phases instead of all sub-envs in lockstep.
+stagger_episodes: true
