@@ -552,7 +552,8 @@ class CorridorFormationSim:
         # One reduction instead of an elementwise check; the exact check only when it fails.
         if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
             raise ValueError("action contains NaN or inf")
-        a = action.to(self.device, torch.float32).permute(2, 1, 0)
+        # The physics is not differentiable: a policy's output may carry a graph, drop it.
+        a = action.detach().to(self.device, torch.float32).permute(2, 1, 0)
         # Out of place: `a` may share the caller's storage (an action built from sim state).
         dv = torch.addcmul(-self._v, a, _clip_scale(a, cfg.v_max))
         max_dv = cfg.a_max * cfg.dt

@@ -438,3 +438,12 @@ def test_stagger_episodes_spreads_truncation_over_time() -> None:
     again = CorridorFormationSim(64, 3, "line", "narrowing", seed=0, max_steps=20)
     again.stagger_episodes()
     assert torch.equal(again.steps, offsets)  # from the seeded generator
+
+
+def test_an_action_that_requires_grad_is_accepted() -> None:
+    sim = CorridorFormationSim(2, 3, "line", "narrowing", seed=0)
+    weight = torch.ones((), requires_grad=True)
+    action = weight * torch.tensor([0.0, 1.0]).expand(2, 3, 2)
+    sim.step(action)
+    assert not sim.pos.requires_grad
+    assert sim.vel[0, 0].tolist() == pytest.approx([0.0, 0.05])

@@ -13,9 +13,9 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 def test_readme_python_examples_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the examples write episode.gif
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
-    assert len(blocks) >= 3
+    assert len(blocks) >= 4
     namespace: dict = {}
     for block in blocks:
         exec(compile(block, str(README), "exec"), namespace)
-    assert tuple(namespace["td"]["next", "agents", "reward"].shape) == (64, 100, 5, 1)
     assert (tmp_path / "episode.gif").stat().st_size > 0
+    assert tuple(namespace["td"]["agents", "state_value"].shape) == (8, 10, 5, 1)
