@@ -20,7 +20,8 @@ logger: csv  # csv | tensorboard | none
 
 # Simulator options (envs.scenario.ScenarioConfig); the reward weights come from algo.reward.
 env:
-  max_steps: 750  # [ref] 37.5 s episodes
+  max_steps: 400  # 20 s episodes (the authors used 750 [ref]); a team crosses in about 10 s,
+  # and shorter episodes trained far better here (results/train_tuning.md, runs E and F)
   # A feature set of envs.scenario.FEATURE_SETS or a list of features: here the translation-
   # invariant set plus range rays, so that a robot sees a narrowing before it reaches it.
   features:

@@ -46,7 +46,8 @@ def test_default_config_is_afor_wedge_of_five_in_the_narrowing():
 def test_env_options_are_the_simulators():
     options = validate(compose_config()).env.options()
     assert set(options) == {f.name for f in dataclasses.fields(ScenarioConfig)} - {"reward"}
-    assert options["max_steps"] == ScenarioConfig.max_steps  # [ref] 750 steps
+    # Training episodes of 400 steps (the simulator's own default is the authors' 750).
+    assert options["max_steps"] == 400 and ScenarioConfig.max_steps == 750
     # The invariant features plus range rays.
     assert options["features"] == (*FEATURE_SETS["invariant"], "rays")
     assert options["n_rays"] == 8

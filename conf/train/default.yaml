@@ -2,7 +2,7 @@
 # Settings of the tuning runs on the default task (wedge of 5, narrowing): 4 epochs of 1,000-frame
 # minibatches per 6,000-frame batch take 1.3 s per iteration on one CPU thread, against 6.8 s with
 # the settings of TorchRL's MAPPO recipe (10 epochs of 400) and 128-wide modules.
-total_frames: 3_000_000
+total_frames: 2_100_000  # about 9 minutes on one CPU thread
 frames_per_batch: 6_000
 num_envs: 60  # 100 steps per sub-env per batch
 epochs: 4
