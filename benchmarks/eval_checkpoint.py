@@ -1,10 +1,11 @@
 """Evaluates a training checkpoint with the deterministic policy on fresh seeded episodes.
 
-    python benchmarks/eval_checkpoint.py outputs/<run>/checkpoint.pt --episodes 200 \
-        --seeds 123 456 --max-steps 400 750 -- formation=wedge n_robots=5
+    python benchmarks/eval_checkpoint.py outputs/<run>/checkpoint.pt formation=wedge n_robots=5 \
+        --episodes 200 --seeds 123 456 --max-steps 400 750
 
-The overrides after ``--`` must be the run's own (the checkpoint's actor is loaded into the
-modules they build). Prints SR, team success, formation error, return and episode length.
+The Hydra overrides after the checkpoint must be the run's own (the checkpoint's actor is
+loaded into the modules they build). Prints SR, team success, formation error, return and
+episode length.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[123, 456])
     p.add_argument("--max-steps", type=int, nargs="+", default=[400])
     p.add_argument("overrides", nargs="*", help="the run's Hydra overrides")
-    args = p.parse_args()
+    args = p.parse_intermixed_args()
     state = load_checkpoint(args.checkpoint, torch.device("cpu"))
     for max_steps in args.max_steps:
         config = validate(compose_config([*args.overrides, f"env.max_steps={max_steps}"]))
