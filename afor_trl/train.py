@@ -53,6 +53,7 @@ from afor_trl.run_log import RunLog
 from envs import REWARD_TERMS, formation_offsets
 
 __all__ = [
+    "add_advantages",
     "expand_done_to_agents",
     "main",
     "make_env",
@@ -142,6 +143,18 @@ def expand_done_to_agents(batch: TensorDictBase, n_robots: int) -> None:
     for key in ("done", "terminated"):
         flag = batch.get(("next", key))
         batch.set(("next", "agents", key), flag.unsqueeze(-2).expand(*batch.shape, n_robots, 1))
+
+
+def add_advantages(batch: TensorDictBase, loss_module: ClipPPOLoss, n_robots: int) -> None:
+    """GAE over the ``[B, T]`` batch, per robot: writes ``("agents", "advantage")`` and
+    ``("agents", "value_target")`` with the critic's current parameters."""
+    expand_done_to_agents(batch, n_robots)
+    with torch.no_grad():
+        loss_module.value_estimator(
+            batch,
+            params=loss_module.critic_network_params,
+            target_params=loss_module.target_critic_network_params,
+        )
 
 
 class InterruptFlag:
@@ -255,14 +268,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     tick = time.perf_counter()
     try:
         for batch in collector:
-            # GAE over [B, T], per robot.
-            expand_done_to_agents(batch, config.n_robots)
-            with torch.no_grad():
-                loss_module.value_estimator(
-                    batch,
-                    params=loss_module.critic_network_params,
-                    target_params=loss_module.target_critic_network_params,
-                )
+            add_advantages(batch, loss_module, config.n_robots)
             replay_buffer.extend(batch.reshape(-1))
 
             # PPO epochs over minibatches of whole teams.

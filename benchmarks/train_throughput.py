@@ -4,7 +4,7 @@ recipe on VMAS ``navigation`` (when ``vmas`` is installed), with the same settin
 One iteration = collect 6,000 frames (60 sub-envs × 100 steps), GAE, 10 epochs of 400-frame
 minibatches (150 Adam steps), as TorchRL's ``sota-implementations/multiagent/mappo_ippo.yaml``.
 Both run the same loop, built from the training script's own pieces (``make_loss_module``,
-``expand_done_to_agents``); evaluation, metrics and checkpoints are left out. Prints the median
+``add_advantages``); evaluation, metrics and checkpoints are left out. Prints the median
 over the timed iterations. On a machine shared with other work, set ``OMP_NUM_THREADS=1``.
 
     python benchmarks/train_throughput.py [--iterations 3] [--warmup 1] [--no-vmas]
@@ -30,7 +30,7 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, Value
 
 from afor_trl.config import TrainConfig, compose_config, validate
 from afor_trl.modules import make_afor_actor_critic
-from afor_trl.train import expand_done_to_agents, make_env, make_loss_module
+from afor_trl.train import add_advantages, make_env, make_loss_module
 
 # The PPO shape (TorchRL's MAPPO recipe); the AFOR modules and features are the shipped
 # defaults (conf/model/gnn.yaml, conf/config.yaml) unless --wide pins the 128-wide modules and
@@ -75,13 +75,7 @@ def iteration_seconds(
     )
     seconds, tick = [], time.perf_counter()
     for batch in collector:
-        expand_done_to_agents(batch, n_agents)
-        with torch.no_grad():
-            loss_module.value_estimator(
-                batch,
-                params=loss_module.critic_network_params,
-                target_params=loss_module.target_critic_network_params,
-            )
+        add_advantages(batch, loss_module, n_agents)
         replay_buffer.extend(batch.reshape(-1))
         for _ in range(tc.epochs):
             for _ in range(tc.frames_per_batch // tc.minibatch_size):
