@@ -27,6 +27,7 @@ from afor_trl.env import CorridorFormationEnv
 from afor_trl.metrics import SuccessTracker
 
 __all__ = [
+    "BEST_CHECKPOINT_NAME",
     "CHECKPOINT_NAME",
     "capture_training_state",
     "check_compatible",
@@ -36,6 +37,8 @@ __all__ = [
 ]
 
 CHECKPOINT_NAME = "checkpoint.pt"
+# The state at the evaluation with the best (SR, team success, −formation error) so far.
+BEST_CHECKPOINT_NAME = "best_checkpoint.pt"
 FORMAT_VERSION = 1
 # Keys that may differ between a checkpoint's run and the run resuming it: they change neither
 # the data nor the updates (another device continues the run, though not bit for bit).

@@ -186,6 +186,7 @@ class TrainConfig:
     lmbda: float = 0.95
     entropy_coef: float = 1e-4
     critic_coef: float = 1.0
+    separate_losses: bool = False  # a shared trunk trained by the policy loss only
     normalize_advantage: bool = True
     max_grad_norm: float = 1.0
     eval_every: int = 10  # iterations; 0: only after the last one

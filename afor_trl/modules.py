@@ -35,6 +35,7 @@ __all__ = [
     "AFORTrunk",
     "make_afor_actor_critic",
     "radius_graph",
+    "single_pass_loss_networks",
 ]
 
 AGGREGATIONS = ("afor", "dgnn")
@@ -286,7 +287,9 @@ def make_afor_actor_critic(
     :class:`~torchrl.modules.ActorValueOperator` does): its parameters exist once,
     ``ClipPPOLoss(actor, critic)`` lists them once in ``loss.parameters()`` and, by default,
     trains them on the policy and the value loss together (the paper's "one PPO loss");
-    ``ClipPPOLoss(..., separate_losses=True)`` trains them on the policy loss only.
+    ``ClipPPOLoss(..., separate_losses=True)`` trains them on the policy loss only. Given this
+    pair, the loss still runs the trunk twice per minibatch (once in each network);
+    :func:`single_pass_loss_networks` gives the pair that runs it once.
 
     Values, rewards and dones are per robot, so GAE and the loss need the group's keys, as in
     TorchRL's multi-agent MAPPO (expand the root done flags to ``[*batch, n, 1]`` first)::
@@ -448,3 +451,49 @@ def make_afor_actor_critic(
     value_head = ValueOperator(make_head(1), in_keys=[embedding_key], out_keys=[value_key])
     critic = TensorDictSequential(critic_trunk, value_head, selected_out_keys=[value_key])
     return actor, critic
+
+
+def single_pass_loss_networks(
+    actor: ProbabilisticActor, critic: TensorDictSequential
+) -> tuple[ProbabilisticActor, TensorDictModule]:
+    """The networks to give :class:`~torchrl.objectives.ClipPPOLoss` so that a shared trunk
+    runs once per minibatch instead of twice (TorchRL's "single call to the common module"
+    pattern of the ``PPOLoss`` docs).
+
+    Returns ``(loss_actor, value_head)``: ``loss_actor`` is ``actor`` with the embedding
+    ``(*group, "embedding")`` kept in its output, ``value_head`` the critic's head, which reads
+    that embedding. Inside ``ClipPPOLoss.forward`` the actor runs first (the policy ratio), then
+    the critic on the same TensorDict, so the value loss reads the embedding just computed, with
+    its graph: the value loss trains the trunk through the same single pass, and the losses and
+    gradients are those of ``ClipPPOLoss(actor, critic)`` (tested).
+
+    Both networks are made of the modules of ``actor`` and ``critic``: no parameter is copied.
+    The value head alone cannot estimate advantages on rollouts that hold no embedding, so
+    compute them with the full ``critic`` before the loss, e.g.
+    ``GAE(gamma=..., lmbda=..., value_network=critic)``, as :func:`afor_trl.train.add_advantages`
+    does; ``ClipPPOLoss.forward`` then finds the advantages and does not run its own estimator.
+
+    Args:
+        actor, critic: the pair of :func:`make_afor_actor_critic` with ``shared_trunk=True``.
+
+    Raises:
+        ValueError: ``actor`` and ``critic`` do not hold the same trunk module.
+    """
+    policy = actor.module[0]  # TensorDictSequential(trunk, policy head)
+    trunk, policy_head = policy[0], policy[1]
+    if critic[0] is not trunk:
+        raise ValueError(
+            "actor and critic do not share their trunk: build them with "
+            "make_afor_actor_critic(..., shared_trunk=True)"
+        )
+    distribution = actor.module[-1]
+    loss_actor = ProbabilisticActor(
+        module=TensorDictSequential(trunk, policy_head),
+        in_keys=distribution.in_keys,
+        out_keys=distribution.out_keys[:1],
+        spec=actor.spec[distribution.out_keys[0]],
+        distribution_class=distribution.distribution_class,
+        distribution_kwargs=distribution.distribution_kwargs,
+        return_log_prob=distribution.return_log_prob,
+    )
+    return loss_actor, critic[1]

@@ -29,15 +29,18 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from afor_trl.checkpoint import (
+    BEST_CHECKPOINT_NAME,
     CHECKPOINT_NAME,
     capture_training_state,
     check_compatible,
@@ -48,7 +51,7 @@ from afor_trl.checkpoint import (
 from afor_trl.config import Config, ConfigError, Schedule, TrainConfig, config_dir, validate
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.metrics import SuccessTracker, evaluate
-from afor_trl.modules import make_afor_actor_critic
+from afor_trl.modules import make_afor_actor_critic, single_pass_loss_networks
 from afor_trl.run_log import RunLog
 from envs import REWARD_TERMS, formation_offsets
 
@@ -110,13 +113,24 @@ def make_scheduler(
 
 
 def make_loss_module(actor: ProbabilisticActor, critic: nn.Module, tc: TrainConfig) -> ClipPPOLoss:
-    """Clipped PPO over every robot (paper eq. 3) with a per-robot GAE, on the group's keys."""
+    """Clipped PPO over every robot (paper eq. 3) with a per-robot GAE, on the group's keys.
+
+    When actor and critic share their trunk (``model.shared_trunk=true``), the loss gets
+    :func:`~afor_trl.modules.single_pass_loss_networks`, so that each minibatch runs the trunk
+    once, and its value estimator (``loss_module.value_estimator``, used by
+    :func:`add_advantages`) is a GAE on the full ``critic``: the value head alone needs the
+    embedding, which rollouts do not hold."""
+    shared = isinstance(critic, TensorDictSequential) and critic[0] is actor.module[0][0]
+    loss_actor, loss_critic = (
+        single_pass_loss_networks(actor, critic) if shared else (actor, critic)
+    )
     loss_module = ClipPPOLoss(
-        actor_network=actor,
-        critic_network=critic,
+        actor_network=loss_actor,
+        critic_network=loss_critic,
         clip_epsilon=tc.clip_epsilon,
         entropy_coeff=tc.entropy_coef,
         critic_coeff=tc.critic_coef,
+        separate_losses=tc.separate_losses,
         normalize_advantage=tc.normalize_advantage,
         # Advantages [minibatch, n, 1] are standardised with one mean and std over robots and
         # steps, since the robots share one policy. Naming the trailing size-1 dim leaves that
@@ -131,7 +145,21 @@ def make_loss_module(actor: ProbabilisticActor, critic: nn.Module, tc: TrainConf
         terminated=("agents", "terminated"),
         sample_log_prob=actor.log_prob_keys[0],
     )
-    loss_module.make_value_estimator(ValueEstimators.GAE, gamma=tc.gamma, lmbda=tc.lmbda)
+    # GAE on the full critic, with the module's own parameters: they are the tensors that
+    # loss_module.parameters() (and so the optimiser) holds.
+    estimator = GAE(gamma=tc.gamma, lmbda=tc.lmbda, value_network=critic)
+    keys = loss_module.tensor_keys
+    estimator.set_keys(
+        advantage=keys.advantage,
+        value_target=keys.value_target,
+        value=keys.value,
+        reward=keys.reward,
+        done=keys.done,
+        terminated=keys.terminated,
+    )
+    # Through the property's setter: for a Module value, nn.Module.__setattr__ would register it
+    # as a submodule and leave the property returning the default estimator.
+    ClipPPOLoss.value_estimator.fset(loss_module, estimator)
     return loss_module
 
 
@@ -146,15 +174,11 @@ def expand_done_to_agents(batch: TensorDictBase, n_robots: int) -> None:
 
 
 def add_advantages(batch: TensorDictBase, loss_module: ClipPPOLoss, n_robots: int) -> None:
-    """GAE over the ``[B, T]`` batch, per robot: writes ``("agents", "advantage")`` and
-    ``("agents", "value_target")`` with the critic's current parameters."""
+    """GAE over the ``[B, T]`` batch, per robot: writes the advantage and value target (the
+    keys of ``loss_module.tensor_keys``) with the critic's current parameters."""
     expand_done_to_agents(batch, n_robots)
     with torch.no_grad():
-        loss_module.value_estimator(
-            batch,
-            params=loss_module.critic_network_params,
-            target_params=loss_module.target_critic_network_params,
-        )
+        loss_module.value_estimator(batch)
 
 
 class InterruptFlag:
@@ -178,6 +202,12 @@ class InterruptFlag:
     def restore(self) -> None:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
+
+
+def eval_score(row: dict[str, float]) -> tuple[float, float, float]:
+    """How a metrics row's evaluation ranks (higher is better): SR, then team success, then
+    the formation error (lower is better)."""
+    return (row["eval/sr"], row["eval/team_success"], -row["eval/formation_error"])
 
 
 def _mean(values: torch.Tensor) -> float:
@@ -260,6 +290,10 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
         log.info("resumed %s at iteration %d, %d frames", config.resume, iteration, frames)
     run_log = RunLog(run_dir, config.logger, checkpoint["history"] if checkpoint else [])
     checkpoint_path = run_dir / CHECKPOINT_NAME
+    best_path = run_dir / BEST_CHECKPOINT_NAME
+    # Evaluations rank by SR, then team success, then formation error; a resumed run keeps
+    # the best score of its history.
+    best_score = max((eval_score(r) for r in run_log.history if "eval/sr" in r), default=None)
 
     row = run_log.history[-1] if run_log.history else {}  # a finished run resumed: its last row
     progress = tqdm(total=tc.iterations * tc.frames_per_batch, initial=frames, unit="frame")
@@ -313,11 +347,15 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                 **{name: losses[key].mean().item() for key, name in LOSS_METRICS.items()},
                 "optim/grad_norm": losses["grad_norm"].mean().item(),
             }
+            is_best = False
             if (tc.eval_every and iteration % tc.eval_every == 0) or iteration == tc.iterations:
                 metrics = evaluate(
                     eval_env, actor, config.env.max_steps, desired, config.seed + EVAL_SEED_OFFSET
                 )
                 row.update({f"eval/{name}": value for name, value in metrics.items()})
+                score = eval_score(row)
+                is_best = best_score is None or score > best_score
+                best_score = score if is_best else best_score
                 log.info(
                     "iteration %d, %d frames: eval SR %.3f, team success %.3f, formation "
                     "error %.3f m",
@@ -339,11 +377,12 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
             progress.update(batch.numel())
 
             # Checkpoint at the end of an iteration: the state is consistent there.
-            if (
+            periodic = (
                 iteration % tc.checkpoint_every == 0
                 or iteration == tc.iterations
-                or (interrupt.requested)
-            ):
+                or interrupt.requested
+            )
+            if periodic or is_best:
                 state = capture_training_state(
                     config=config_dict,
                     iteration=iteration,
@@ -358,7 +397,11 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                     tracker=tracker,
                     history=run_log.history,
                 )
-                save_checkpoint(state, checkpoint_path)
+                if periodic:
+                    save_checkpoint(state, checkpoint_path)
+                if is_best:
+                    save_checkpoint(state, best_path)
+                    log.info("iteration %d: best evaluation so far, in %s", iteration, best_path)
             if interrupt.requested:
                 log.warning(
                     "interrupted; %s holds iteration %d (%d frames): continue with resume=%s",

@@ -20,6 +20,7 @@ from afor_trl.modules import (
     AFORTrunk,
     make_afor_actor_critic,
     radius_graph,
+    single_pass_loss_networks,
 )
 
 N_AGENTS = 3
@@ -436,6 +437,48 @@ def test_separate_losses_keeps_the_value_loss_off_a_shared_trunk():
     trunk = trunk_of(actor)
     assert all(p.grad is None or not p.grad.any() for p in trunk.parameters())
     assert all(p.grad is not None and p.grad.any() for p in critic[1].parameters())
+
+
+@pytest.mark.parametrize("aggregation", AGGREGATIONS)
+def test_single_pass_loss_networks_give_the_two_pass_losses_and_gradients(aggregation):
+    torch.manual_seed(6)
+    actor, critic = make_afor_actor_critic(
+        make_specs(), comm_radius=2.0, aggregation=aggregation, shared_trunk=True, **SMALL
+    )
+    data = fake_rollout(actor)
+    gae = GAE(gamma=0.9, lmbda=0.95, value_network=critic)
+    group_keys(gae)
+    with torch.no_grad():
+        gae(data)
+    two_pass = ClipPPOLoss(actor, critic, entropy_coeff=0.01)
+    single_pass = ClipPPOLoss(*single_pass_loss_networks(actor, critic), entropy_coeff=0.01)
+    results = []
+    for loss_module in (two_pass, single_pass):
+        group_keys(loss_module)
+        params = list(loss_module.parameters())
+        torch.manual_seed(7)  # the same Monte-Carlo entropy sample
+        losses = loss_module(data.clone())
+        total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+        grads = torch.autograd.grad(total, params, allow_unused=True)
+        results.append((losses, {id(p): g for p, g in zip(params, grads, strict=True)}))
+    (losses_2, grads_2), (losses_1, grads_1) = results
+    for key in ("loss_objective", "loss_critic", "loss_entropy"):
+        torch.testing.assert_close(losses_1[key], losses_2[key])
+    assert set(grads_1) == set(grads_2)  # the same parameters, none copied
+    for pid, grad in grads_2.items():
+        torch.testing.assert_close(grads_1[pid], grad)
+    # The value loss alone reaches the trunk through the single pass.
+    trunk = trunk_of(actor)
+    value_grads = torch.autograd.grad(
+        single_pass(data.clone())["loss_critic"], list(trunk.parameters())
+    )
+    assert all(g.abs().sum() > 0 for g in value_grads)
+
+
+def test_single_pass_loss_networks_need_a_shared_trunk():
+    actor, critic = make_afor_actor_critic(make_specs(), comm_radius=1.0, **SMALL)
+    with pytest.raises(ValueError, match="do not share their trunk"):
+        single_pass_loss_networks(actor, critic)
 
 
 # --- errors and documentation ----------------------------------------------------------------

@@ -21,6 +21,7 @@ from afor_trl.env import CorridorFormationEnv
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.run_log import METRICS, RunLog
 from afor_trl.train import (
+    eval_score,
     expand_done_to_agents,
     make_env,
     make_loss_module,
@@ -65,6 +66,33 @@ def test_smoke_run_writes_metrics_with_finite_losses(smoke_run):
         float(rows[-1]["loss/critic"])
     )
     assert (run_dir / "learning_curve.png").stat().st_size > 10_000
+
+
+def test_smoke_run_keeps_the_best_evaluated_state(smoke_run):
+    run_dir, _ = smoke_run
+    rows = read_metrics(run_dir)
+    scores = [
+        (float(r["eval/sr"]), float(r["eval/team_success"]), -float(r["eval/formation_error"]))
+        for r in rows
+    ]
+    best_iteration = 1 + max(range(len(scores)), key=lambda i: (scores[i], -i))
+    best = torch.load(run_dir / "best_checkpoint.pt", weights_only=True)
+    assert best["iteration"] == best_iteration
+    assert eval_score(best["history"][-1]) == pytest.approx(scores[best_iteration - 1])
+    final = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    if best_iteration == final["iteration"]:
+        assert all(torch.equal(best["actor"][k], v) for k, v in final["actor"].items())
+    else:
+        assert not all(torch.equal(best["actor"][k], v) for k, v in final["actor"].items())
+
+
+def test_eval_score_ranks_sr_then_team_success_then_formation_error():
+    def row(sr, team, error):
+        return {"eval/sr": sr, "eval/team_success": team, "eval/formation_error": error}
+
+    assert eval_score(row(0.9, 0.0, 1.0)) > eval_score(row(0.8, 1.0, 0.0))
+    assert eval_score(row(0.9, 0.5, 1.0)) > eval_score(row(0.9, 0.4, 0.0))
+    assert eval_score(row(0.9, 0.5, 0.1)) > eval_score(row(0.9, 0.5, 0.2))
 
 
 def test_smoke_run_writes_a_loadable_checkpoint(smoke_run):
@@ -152,12 +180,16 @@ def test_one_iteration_of_other_setups(tmp_path, overrides):
     assert (tmp_path / "metrics.csv").exists() == ("logger=none" not in overrides)
 
 
-def test_gae_bootstraps_on_truncation_and_not_on_termination():
+@pytest.mark.parametrize("shared_trunk", [False, True])
+def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
     torch.manual_seed(0)
     env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=3)
-    actor, critic = make_afor_actor_critic(env, comm_radius=2.0, latent_dim=16, head_cells=16)
+    actor, critic = make_afor_actor_critic(
+        env, comm_radius=2.0, latent_dim=16, head_cells=16, shared_trunk=shared_trunk
+    )
     gamma = 0.5
     loss_module = make_loss_module(actor, critic, TrainConfig(gamma=gamma, lmbda=0.9))
+    assert loss_module.value_estimator.value_network is critic  # the full critic, trunk included
     with torch.no_grad():
         data = env.rollout(3, actor)
     # Both sub-envs are truncated at their 3rd step; call sub-env 0's a termination instead.
@@ -167,11 +199,7 @@ def test_gae_bootstraps_on_truncation_and_not_on_termination():
     expand_done_to_agents(data, 3)
     assert data["next", "agents", "terminated"].shape == (2, 3, 3, 1)
     with torch.no_grad():
-        loss_module.value_estimator(
-            data,
-            params=loss_module.critic_network_params,
-            target_params=loss_module.target_critic_network_params,
-        )
+        loss_module.value_estimator(data)
         last_next_value = critic(data["next"][:, 2].clone())["agents", "state_value"]
     reward = data["next", "agents", "reward"][:, 2]
     target = data["value_target"][:, 2]

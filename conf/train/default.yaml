@@ -14,6 +14,7 @@ gamma: 0.99
 lmbda: 0.95
 entropy_coef: 1.0e-3  # with 1e-4 the entropy fell below 0 within 100 iterations
 critic_coef: 1.0
+separate_losses: false  # with model.shared_trunk: true, the value loss leaves the trunk alone
 normalize_advantage: true
 max_grad_norm: 1.0
 eval_every: 25  # iterations; 0: only after the last one
