@@ -27,6 +27,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from afor_trl.modules import AGGREGATIONS
 from envs import CORRIDORS, FORMATIONS, RewardConfig
@@ -322,3 +323,16 @@ def compose_config(overrides: list[str] | None = None) -> DictConfig:
     (tests, notebooks). Hydra's own settings (``hydra.*``) are not included."""
     with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
         return compose(config_name="config", overrides=list(overrides or []))
+
+
+def config_with_overrides(
+    resolved: dict[str, Any], overrides: list[str] | None = None
+) -> DictConfig:
+    """A run's resolved config (as a checkpoint stores it) with ``key=value`` overrides on top,
+    checked against the schema like a composed one (pass it to :func:`validate`)."""
+    try:
+        return OmegaConf.merge(
+            OmegaConf.structured(Config), resolved, OmegaConf.from_dotlist(list(overrides or []))
+        )
+    except (OmegaConfBaseException, ValueError) as err:
+        raise ConfigError(f"invalid config: {err}") from None

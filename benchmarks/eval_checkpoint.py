@@ -1,11 +1,11 @@
 """Evaluates a training checkpoint with the deterministic policy on fresh seeded episodes.
 
-    python benchmarks/eval_checkpoint.py outputs/<run>/checkpoint.pt formation=wedge n_robots=5 \
-        --episodes 200 --seeds 123 456 --max-steps 400 750
+    python benchmarks/eval_checkpoint.py outputs/<run>/best_checkpoint.pt \
+        --episodes 200 --seeds 123 456 --max-steps 400 750 [env.features=... overrides]
 
-The Hydra overrides after the checkpoint must be the run's own (the checkpoint's actor is
-loaded into the modules they build). Prints SR, team success, formation error, return and
-episode length.
+The run's own config comes from the checkpoint; ``key=value`` overrides after it change the
+evaluation setup (e.g. ``corridor=curved``), not the model. ``--max-steps`` sets
+``env.max_steps``. Prints SR, team success, formation error, return and episode length.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import dataclasses
 import torch
 
 from afor_trl.checkpoint import load_checkpoint
-from afor_trl.config import compose_config, validate
+from afor_trl.config import config_with_overrides, validate
 from afor_trl.metrics import evaluate
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.train import make_env
@@ -29,11 +29,15 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--seeds", type=int, nargs="+", default=[123, 456])
     p.add_argument("--max-steps", type=int, nargs="+", default=[400])
-    p.add_argument("overrides", nargs="*", help="the run's Hydra overrides")
+    p.add_argument("overrides", nargs="*", help="key=value changes to the run's config")
     args = p.parse_intermixed_args()
+    if any(o.split("=")[0].lstrip("+~").startswith("model.") for o in args.overrides):
+        p.error("the model is the checkpoint's: model.* cannot be overridden")
     state = load_checkpoint(args.checkpoint, torch.device("cpu"))
+    print(f"{args.checkpoint}: iteration {state['iteration']}, {state['frames']} frames")
     for max_steps in args.max_steps:
-        config = validate(compose_config([*args.overrides, f"env.max_steps={max_steps}"]))
+        overrides = [*args.overrides, f"env.max_steps={max_steps}"]
+        config = validate(config_with_overrides(state["config"], overrides))
         offsets = formation_offsets(config.formation.name, config.n_robots)
         for seed in args.seeds:
             env = make_env(config, args.episodes, seed=seed)

@@ -17,6 +17,7 @@ from afor_trl.config import (
     Schedule,
     compose_config,
     config_dir,
+    config_with_overrides,
     validate,
 )
 from afor_trl.modules import AGGREGATIONS
@@ -177,3 +178,16 @@ def test_slurm_launcher_is_documented_and_extends_submitit():
     launcher = OmegaConf.load(path)
     assert list(launcher.defaults) == ["submitit_slurm"]
     assert launcher.gpus_per_node == 1
+
+
+def test_a_stored_config_takes_overrides_and_is_validated_again():
+    stored = OmegaConf.to_container(
+        compose_config(["formation=circle", "n_robots=7"]), resolve=True, enum_to_str=True
+    )
+    config = validate(config_with_overrides(stored, ["env.max_steps=750", "corridor.name=curved"]))
+    assert (config.formation.name, config.n_robots) == ("circle", 7)
+    assert config.env.max_steps == 750 and config.corridor.name == "curved"
+    with pytest.raises(ConfigError, match="lr must be > 0"):
+        validate(config_with_overrides(stored, ["train.lr=-1"]))
+    with pytest.raises(ConfigError, match="no_such_key"):
+        config_with_overrides(stored, ["train.no_such_key=1"])
