@@ -24,6 +24,7 @@ METRICS = (
     "frames",
     "time/iteration_s",
     "time/fps",  # frames per second of the whole iteration (collection, GAE, updates)
+    "time/elapsed_s",  # wall-clock since the run started, evaluations included
     "optim/lr",
     "train/reward",  # mean per robot and step
     *(f"train/term/{term}" for term in REWARD_TERMS),  # unweighted, mean per robot and step

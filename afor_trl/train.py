@@ -227,6 +227,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
         KeyboardInterrupt: on Ctrl-C, at the end of the iteration, after writing its
             checkpoint (a second Ctrl-C stops at once, leaving the last periodic checkpoint).
     """
+    started = time.perf_counter()
     config = validate(cfg)
     config_dict = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     run_dir = Path(run_dir)
@@ -289,6 +290,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
         )
         log.info("resumed %s at iteration %d, %d frames", config.resume, iteration, frames)
     run_log = RunLog(run_dir, config.logger, checkpoint["history"] if checkpoint else [])
+    if run_log.history:  # a resumed run's clock goes on from its last row
+        started -= run_log.history[-1].get("time/elapsed_s", 0.0)
     checkpoint_path = run_dir / CHECKPOINT_NAME
     best_path = run_dir / BEST_CHECKPOINT_NAME
     # Evaluations rank by SR, then team success, then formation error; a resumed run keeps
@@ -365,6 +368,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                     metrics["team_success"],
                     metrics["formation_error"],
                 )
+            row["time/elapsed_s"] = time.perf_counter() - started
             run_log.log(row)
             last_sr = row["train/sr"] if successes.numel() else last_sr
             last_eval_sr = row.get("eval/sr", last_eval_sr)

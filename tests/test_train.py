@@ -60,6 +60,9 @@ def test_smoke_run_writes_metrics_with_finite_losses(smoke_run):
         assert float(row["eval/episode_steps"]) == 50  # no team arrives in 50 steps
         # Every sub-env ends an episode at step 50, i.e. in each batch.
         assert int(row["train/episodes"]) == 8
+    elapsed = [float(r["time/elapsed_s"]) for r in rows]
+    assert 0 < elapsed[0] < elapsed[1]
+    assert elapsed[1] >= sum(float(r["time/iteration_s"]) for r in rows)  # evaluations too
     # Linear schedule over two iterations: full LR, then half.
     assert [float(r["optim/lr"]) for r in rows] == pytest.approx([5e-4, 2.5e-4])
     assert last["iteration"] == 2 and last["loss/critic"] == pytest.approx(
