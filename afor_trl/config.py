@@ -190,6 +190,10 @@ class TrainConfig:
     separate_losses: bool = False  # a shared trunk trained by the policy loss only
     normalize_advantage: bool = True
     max_grad_norm: float = 1.0
+    # Ends an iteration's epochs early once a minibatch's approximate KL to the rollout
+    # policy (afor_trl.train.approx_kl) exceeds 1.5 × target_kl, as Stable-Baselines3 does;
+    # None: all epochs.
+    target_kl: float | None = None
     eval_every: int = 10  # iterations; 0: only after the last one
     eval_episodes: int = 100
     checkpoint_every: int = 10  # iterations; a checkpoint is always written at the end
@@ -209,6 +213,8 @@ class TrainConfig:
             "checkpoint_every",
         ):
             _positive(getattr(self, name), name)
+        if self.target_kl is not None:
+            _positive(self.target_kl, "target_kl")
         for name in ("entropy_coef", "critic_coef", "eval_every"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")

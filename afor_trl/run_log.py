@@ -39,6 +39,7 @@ METRICS = (
     "policy/clip_fraction",
     "value/explained_variance",
     "optim/grad_norm",
+    "optim/updates",  # minibatch steps taken (fewer than epochs × minibatches on a KL stop)
     "eval/sr",
     "eval/team_success",
     "eval/formation_error",  # m, mean over pairs and steps

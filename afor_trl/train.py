@@ -204,6 +204,13 @@ class InterruptFlag:
             signal.signal(signal.SIGINT, self._previous)
 
 
+def approx_kl(loss_td: TensorDictBase) -> torch.Tensor:
+    """KL(rollout policy ‖ current policy) of a minibatch, by the non-negative estimator
+    ``mean((r − 1) − log r)`` (r the probability ratio), from ClipPPOLoss's ``mean_ratio`` and
+    ``kl_approx`` (``mean(−log r)``, which alone can be negative)."""
+    return loss_td["mean_ratio"] - 1 + loss_td["kl_approx"]
+
+
 def eval_score(row: dict[str, float]) -> tuple[float, float, float]:
     """How a metrics row's evaluation ranks (higher is better): SR, then team success, then
     the formation error (lower is better)."""
@@ -311,9 +318,15 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
             # PPO epochs over minibatches of whole teams.
             lr = scheduler.get_last_lr()[0]
             loss_logs = []
+            kl_stop = math.inf if tc.target_kl is None else 1.5 * tc.target_kl
+            stopped = False
             for _ in range(tc.epochs):
                 for _ in range(tc.frames_per_batch // tc.minibatch_size):
                     loss_td = loss_module(replay_buffer.sample())
+                    # KL early stop, checked before the step (never before the first one).
+                    if loss_logs and approx_kl(loss_td) > kl_stop:
+                        stopped = True
+                        break
                     loss = sum(loss_td[key] for key in LOSS_TERMS)
                     loss.backward()
                     grad_norm = torch.nn.utils.clip_grad_norm_(
@@ -324,6 +337,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                     loss_logs.append(
                         loss_td.select(*LOSS_METRICS).detach().set("grad_norm", grad_norm)
                     )
+                if stopped:
+                    break
             scheduler.step()
             collector.update_policy_weights_()
             iteration += 1
@@ -349,6 +364,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                 "train/team_success": _mean(successes.all(-1)),
                 **{name: losses[key].mean().item() for key, name in LOSS_METRICS.items()},
                 "optim/grad_norm": losses["grad_norm"].mean().item(),
+                "optim/updates": len(loss_logs),
             }
             is_best = False
             if (tc.eval_every and iteration % tc.eval_every == 0) or iteration == tc.iterations:

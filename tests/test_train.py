@@ -298,3 +298,15 @@ def test_cli_ctrl_c_writes_a_usable_checkpoint(tmp_path):
     assert state["frames"] == 400 * state["iteration"]
     assert len(state["history"]) == state["iteration"]
     assert f"resume={run_dir / 'checkpoint.pt'}" in stderr + (run_dir / "train.log").read_text()
+
+
+def test_target_kl_ends_the_epochs_early_and_none_runs_them_all(smoke_run, tmp_path):
+    full = read_metrics(smoke_run[0])
+    assert [int(r["optim/updates"]) for r in full] == [8, 8]  # 2 epochs × 4 minibatches
+    # A threshold no policy change stays under: one step, then the KL of the next minibatch
+    # exceeds it (the first step is always taken).
+    train(compose_config([*SMOKE, "train.target_kl=1e-9"]), tmp_path)
+    stopped = [int(r["optim/updates"]) for r in read_metrics(tmp_path)]
+    assert all(1 <= u < 8 for u in stopped)
+    with pytest.raises(ConfigError, match="target_kl must be > 0"):
+        validate(compose_config(["train.target_kl=0"]))

@@ -17,6 +17,7 @@ critic_coef: 1.0
 separate_losses: false  # with model.shared_trunk: true, the value loss leaves the trunk alone
 normalize_advantage: true
 max_grad_norm: 1.0
+target_kl: null  # stop an iteration's epochs once a minibatch's approximate KL > 1.5 × this
 eval_every: 25  # iterations; 0: only after the last one
 eval_episodes: 100
 checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C
