@@ -30,6 +30,7 @@ FEATURES = {
     "wall_vector": 2,
     "waypoint_direction": 2,
     "slot_offset": 2,
+    "teammate_vector": 2,  # to the nearest teammate's centre (zero for a team of one)
     "in_corridor": 1,
     "rays": None,  # n_rays
 }
@@ -701,9 +702,18 @@ class CorridorFormationSim:
             return self._to_target_unit()
         if name == "slot_offset":
             return self._off
+        if name == "teammate_vector":
+            return self._teammate_vector()
         if name == "in_corridor":
             return self._in_corridor().float().unsqueeze(0)
         return self.ray_distances().permute(2, 1, 0)
+
+    def _teammate_vector(self) -> Tensor:
+        """``[2, n, B]`` from each robot to its nearest teammate's centre."""
+        if self.n == 1:
+            return torch.zeros_like(self._p)
+        nearest = (self._pair_d2(self._p) + self._self_pair).argmin(dim=1)  # [n, B]
+        return self._p.gather(1, nearest.expand(2, -1, -1)) - self._p
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,

@@ -90,6 +90,18 @@ def test_invariant_and_custom_features() -> None:
     assert custom.observation().tolist() == [[[1.0]] * 3]
 
 
+def test_teammate_vector_points_at_the_nearest_teammate() -> None:
+    sim = CorridorFormationSim(1, 3, "line", "narrowing", seed=0, features=["teammate_vector"])
+    sim.pos = torch.tensor([[[-0.5, -2.0], [0.0, -2.0], [0.8, -2.1]]])
+    expected = [[0.5, 0.0], [-0.5, 0.0], [-0.8, 0.1]]  # robot 1's nearest is robot 0
+    torch.testing.assert_close(sim.observation()[0], torch.tensor(expected))
+    sim = CorridorFormationSim(4, 5, "wedge", "narrowing", seed=1, features=["teammate_vector"])
+    offsets = sim.pos.unsqueeze(1) - sim.pos.unsqueeze(2)  # [B, i, j, 2] = p_j − p_i
+    d = offsets.norm(dim=-1) + torch.eye(5) * 1e6
+    nearest = offsets.gather(2, d.argmin(-1)[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+    torch.testing.assert_close(sim.observation(), nearest)
+
+
 def test_ray_distances_in_a_straight_corridor() -> None:
     sim = CorridorFormationSim(
         1, 2, "line", STRAIGHT, seed=0, n_rays=4, ray_range=5.0, features=("position", "rays")
