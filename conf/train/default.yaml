@@ -2,7 +2,7 @@
 # Settings of the tuning runs on the default task (wedge of 5, narrowing): 4 epochs of 1,000-frame
 # minibatches per 6,000-frame batch take 1.3 s per iteration on one CPU thread, against 6.8 s with
 # the settings of TorchRL's MAPPO recipe (10 epochs of 400) and 128-wide modules.
-total_frames: 2_100_000  # about 9 minutes on one CPU thread
+total_frames: 2_100_000  # about 10 minutes on one CPU thread, evaluations included
 frames_per_batch: 6_000
 num_envs: 60  # 100 steps per sub-env per batch
 epochs: 4
@@ -18,7 +18,10 @@ separate_losses: false  # with model.shared_trunk: true, the value loss leaves t
 normalize_advantage: true
 max_grad_norm: 1.0
 target_kl: null  # stop an iteration's epochs once a minibatch's approximate KL > 1.5 × this
-eval_every: 25  # iterations; 0: only after the last one
+# Iterations between evaluations (0: only after the last one). The deterministic policy's SR
+# swings between evaluations, so frequent ones are what best_checkpoint.pt selects from
+# (results/train_tuning.md); 100 episodes take about 3 s on one CPU thread.
+eval_every: 10
 eval_episodes: 100
 checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C
 # Start the training sub-envs at random points of an episode (their first episodes are truncated
