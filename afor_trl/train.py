@@ -112,6 +112,15 @@ def make_scheduler(
     return torch.optim.lr_scheduler.ConstantLR(optimizer, factor=1.0, total_iters=0)
 
 
+def _shares_trunk(actor: nn.Module, critic: nn.Module) -> bool:
+    """Whether ``actor`` and ``critic`` are a :func:`make_afor_actor_critic` pair with one trunk
+    (any other pair of networks: ``False``)."""
+    try:
+        return isinstance(critic, TensorDictSequential) and critic[0] is actor.module[0][0]
+    except (AttributeError, IndexError, TypeError):
+        return False
+
+
 def make_loss_module(actor: ProbabilisticActor, critic: nn.Module, tc: TrainConfig) -> ClipPPOLoss:
     """Clipped PPO over every robot (paper eq. 3) with a per-robot GAE, on the group's keys.
 
@@ -120,9 +129,10 @@ def make_loss_module(actor: ProbabilisticActor, critic: nn.Module, tc: TrainConf
     once, and its value estimator (``loss_module.value_estimator``, used by
     :func:`add_advantages`) is a GAE on the full ``critic``: the value head alone needs the
     embedding, which rollouts do not hold."""
-    shared = isinstance(critic, TensorDictSequential) and critic[0] is actor.module[0][0]
     loss_actor, loss_critic = (
-        single_pass_loss_networks(actor, critic) if shared else (actor, critic)
+        single_pass_loss_networks(actor, critic)
+        if _shares_trunk(actor, critic)
+        else (actor, critic)
     )
     loss_module = ClipPPOLoss(
         actor_network=loss_actor,

@@ -21,6 +21,7 @@ from afor_trl.env import CorridorFormationEnv
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.run_log import METRICS, RunLog
 from afor_trl.train import (
+    add_advantages,
     eval_score,
     expand_done_to_agents,
     make_env,
@@ -310,3 +311,40 @@ def test_target_kl_ends_the_epochs_early_and_none_runs_them_all(smoke_run, tmp_p
     assert all(1 <= u < 8 for u in stopped)
     with pytest.raises(ConfigError, match="target_kl must be > 0"):
         validate(compose_config(["train.target_kl=0"]))
+
+
+def test_loss_module_takes_networks_that_are_not_afor_ones():
+    from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+    from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
+
+    env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=5)
+    obs = env.observation_spec["agents", "observation"].shape[-1]
+    spec = env.full_action_spec_unbatched[env.action_key]
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            torch.nn.Sequential(
+                MLP(in_features=obs, out_features=4, num_cells=[8]), NormalParamExtractor()
+            ),
+            in_keys=[("agents", "observation")],
+            out_keys=[("agents", "loc"), ("agents", "scale")],
+        ),
+        spec=spec,
+        in_keys=[("agents", "loc"), ("agents", "scale")],
+        out_keys=[env.action_key],
+        distribution_class=TanhNormal,
+        return_log_prob=True,
+    )
+    critic = TensorDictSequential(
+        TensorDictModule(
+            MLP(in_features=obs, out_features=1, num_cells=[8]),
+            in_keys=[("agents", "observation")],
+            out_keys=[("agents", "state_value")],
+        )
+    )
+    loss_module = make_loss_module(actor, critic, TrainConfig())
+    assert loss_module.critic_network is critic  # no single-pass split
+    with torch.no_grad():
+        data = env.rollout(5, actor)
+    add_advantages(data, loss_module, 3)
+    losses = loss_module(data.reshape(-1))
+    assert torch.isfinite(losses["loss_objective"] + losses["loss_critic"])
