@@ -12,7 +12,9 @@ schedule: linear  # linear | cosine | constant
 clip_epsilon: 0.2
 gamma: 0.99
 lmbda: 0.95
-entropy_coef: 1.0e-3  # with 1e-4 the entropy fell below 0 within 100 iterations
+# With 1e-3 the policy's noise shrank while it was stuck in ledge traps and deadlocks; with 1e-2
+# the best evaluated policy of seeds 0, 1 and 2 scored SR 1.00 (results/train_tuning.md, H64).
+entropy_coef: 1.0e-2
 critic_coef: 1.0
 separate_losses: false  # with model.shared_trunk: true, the value loss leaves the trunk alone
 normalize_advantage: true
