@@ -127,6 +127,10 @@ class ModelConfig:
     latent_dim: int = 128
     head_cells: int = 128
     message_cells: int = 128
+    # The critic's own widths; None: the actor's (shared_trunk: only the head may differ).
+    critic_encoder_cells: list[int] | None = None
+    critic_latent_dim: int | None = None
+    critic_head_cells: int | None = None
 
     def __post_init__(self) -> None:
         _positive(self.comm_radius, "comm_radius")
@@ -136,8 +140,20 @@ class ModelConfig:
             )
         for name in ("latent_dim", "head_cells", "message_cells"):
             _positive(getattr(self, name), name)
-        if not self.encoder_cells or min(self.encoder_cells) < 1:
-            raise ValueError(f"encoder_cells must be positive widths, got {self.encoder_cells}")
+        for name in ("critic_latent_dim", "critic_head_cells"):
+            if getattr(self, name) is not None:
+                _positive(getattr(self, name), name)
+        for name in ("encoder_cells", "critic_encoder_cells"):
+            cells = getattr(self, name)
+            if cells is not None and (not cells or min(cells) < 1):
+                raise ValueError(f"{name} must be positive widths, got {cells}")
+        if self.shared_trunk and (
+            self.critic_encoder_cells is not None or self.critic_latent_dim is not None
+        ):
+            raise ValueError(
+                "shared_trunk=true: the critic uses the actor's trunk, so critic_encoder_cells "
+                "and critic_latent_dim must be null (only critic_head_cells may differ)"
+            )
 
 
 @dataclass

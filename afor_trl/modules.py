@@ -83,10 +83,10 @@ class AFORMessagePassing(nn.Module):
 
     ``aggregation="afor"`` (paper eq. 1)::
 
-        h_i = W z_i + Σ_{j∈N(i)} W (z_j − z_i) = W (z_i + (A z − deg ⊙ z)_i)
+        h_i = W z_i + Σ_{j∈N(i)} W (z_j − z_i) = W ((I + A − diag(deg)) z)_i
 
-    computed with one matmul by the adjacency ``A``, without an ``[n, n, F]`` tensor of
-    differences. ``aggregation="dgnn"`` (Blumenkamp et al. 2022)::
+    computed with one product by that ``[n, n]`` matrix (``A`` the adjacency), without an
+    ``[n, n, F]`` tensor of differences. ``aggregation="dgnn"`` (Blumenkamp et al. 2022)::
 
         h_i = W z_i + Σ_{j∈N(i)} MLP(z_j − z_i)
 
@@ -146,14 +146,22 @@ class AFORMessagePassing(nn.Module):
     def forward(self, z: Tensor, positions: Tensor) -> Tensor:
         adjacency = radius_graph(positions, self.comm_radius).to(z.dtype)
         degree = adjacency.sum(-1, keepdim=True)
-        # Dividing by max(deg, 1) leaves isolated robots (deg = 0, sum = 0) at h_i = W z_i.
-        inv_degree = 1.0 / degree.clamp_min(1.0) if self.normalize_by_degree else 1.0
         if self.message is None:
-            neighbour_sum = adjacency @ z - degree * z
-            return self.weight(z + inv_degree * neighbour_sum)
+            # z_i + s_i Σ_j A_ij (z_j − z_i) = (M z)_i with M = I + s (A − diag(deg)), s the
+            # degree normalisation (1 for the plain sum): one [n, n] × [n, F] product, where the
+            # term-by-term form makes four [n, F]-sized passes forward and more backward.
+            laplacian = adjacency - torch.diag_embed(degree.squeeze(-1))
+            if self.normalize_by_degree:
+                # Dividing by max(deg, 1) leaves isolated robots (deg = 0) at h_i = W z_i.
+                laplacian = laplacian / degree.clamp_min(1.0)
+            n = z.shape[-2]
+            mixing = laplacian + torch.eye(n, dtype=z.dtype, device=z.device)
+            return self.weight(mixing @ z)
         differences = z.unsqueeze(-3) - z.unsqueeze(-2)  # [..., i, j, F] = z_j − z_i
-        messages = self.message(differences) * adjacency.unsqueeze(-1)
-        return self.weight(z) + inv_degree * messages.sum(-2)
+        messages = (self.message(differences) * adjacency.unsqueeze(-1)).sum(-2)
+        if self.normalize_by_degree:
+            messages = messages / degree.clamp_min(1.0)
+        return self.weight(z) + messages
 
     def extra_repr(self) -> str:
         return (
@@ -266,6 +274,9 @@ def make_afor_actor_critic(
     latent_dim: int = DEFAULT_LATENT_DIM,
     head_cells: int = DEFAULT_HEAD_CELLS,
     message_cells: int = DEFAULT_MESSAGE_CELLS,
+    critic_encoder_cells: Sequence[int] | None = None,
+    critic_latent_dim: int | None = None,
+    critic_head_cells: int | None = None,
     device: torch.device | str | None = None,
 ) -> tuple[ProbabilisticActor, TensorDictSequential]:
     """Build the AFOR actor and critic for a TorchRL multi-agent env from its specs.
@@ -314,6 +325,10 @@ def make_afor_actor_critic(
         shared_trunk: one trunk for actor and critic.
         encoder_cells, latent_dim: see :class:`AFORTrunk`.
         head_cells: hidden width of the policy and value heads.
+        critic_encoder_cells, critic_latent_dim, critic_head_cells: the critic's own widths
+            (``None``: the actor's). A narrower critic makes an update cheaper, since the
+            critic runs a whole trunk of its own on every robot. With ``shared_trunk=True``
+            the trunk widths are the actor's, and only ``critic_head_cells`` may differ.
         device: where the parameters live; defaults to the env's / specs' device.
 
     Returns:
@@ -327,7 +342,8 @@ def make_afor_actor_critic(
     Raises:
         ValueError: a key missing from the specs, a spec not shaped ``[..., n_agents, F]``,
             team sizes that disagree, positions that are not 2-D, an unbounded action spec, a
-            non-positive ``comm_radius`` or an unknown ``aggregation``.
+            non-positive ``comm_radius`` or width, an unknown ``aggregation``, or critic trunk
+            widths with ``shared_trunk=True``.
         TypeError: ``env_or_specs`` is neither an env nor a Composite.
 
     Example:
@@ -368,6 +384,26 @@ def make_afor_actor_critic(
             f"env_or_specs must be an EnvBase or a Composite, got {type(env_or_specs).__name__}"
         )
 
+    if shared_trunk and (critic_encoder_cells is not None or critic_latent_dim is not None):
+        raise ValueError(
+            "shared_trunk=True: actor and critic have one trunk, so critic_encoder_cells and "
+            "critic_latent_dim must be None (only critic_head_cells may differ)"
+        )
+    critic_encoder_cells = encoder_cells if critic_encoder_cells is None else critic_encoder_cells
+    critic_latent_dim = latent_dim if critic_latent_dim is None else critic_latent_dim
+    critic_head_cells = head_cells if critic_head_cells is None else critic_head_cells
+    widths = {
+        "encoder_cells": encoder_cells,
+        "critic_encoder_cells": critic_encoder_cells,
+        "latent_dim": [latent_dim],
+        "critic_latent_dim": [critic_latent_dim],
+        "head_cells": [head_cells],
+        "critic_head_cells": [critic_head_cells],
+    }
+    for name, cells in widths.items():
+        if not len(cells) or min(cells) < 1:
+            raise ValueError(f"{name} must be positive widths, got {cells}")
+
     observation_spec = _agent_spec(specs, observation_key, "observation")
     n_agents, observation_dim = observation_spec.shape[-2:]
     action_spec = _agent_spec(specs, action_key, "action")
@@ -397,7 +433,7 @@ def make_afor_actor_critic(
     # An intermediate key only: both sequences below leave it out of their output.
     embedding_key = _sibling(observation_key, "embedding")
 
-    def make_trunk() -> TensorDictModule:
+    def make_trunk(encoder_cells: Sequence[int], latent_dim: int) -> TensorDictModule:
         trunk = AFORTrunk(
             observation_dim,
             comm_radius=comm_radius,
@@ -411,23 +447,25 @@ def make_afor_actor_critic(
         )
         return TensorDictModule(trunk, in_keys=trunk_in_keys, out_keys=[embedding_key])
 
-    def make_head(out_features: int) -> MLP:
+    def make_head(in_features: int, cells: int, out_features: int) -> MLP:
         return MLP(
-            in_features=latent_dim,
+            in_features=in_features,
             out_features=out_features,
             depth=1,
-            num_cells=head_cells,
+            num_cells=cells,
             activation_class=nn.ReLU,
             device=device,
         )
 
-    actor_trunk = make_trunk()
-    critic_trunk = actor_trunk if shared_trunk else make_trunk()
+    actor_trunk = make_trunk(encoder_cells, latent_dim)
+    critic_trunk = (
+        actor_trunk if shared_trunk else make_trunk(critic_encoder_cells, critic_latent_dim)
+    )
 
     loc_key, scale_key = _sibling(observation_key, "loc"), _sibling(observation_key, "scale")
     action_dim = action_spec.shape[-1]
     policy_head = TensorDictModule(
-        nn.Sequential(make_head(2 * action_dim), NormalParamExtractor()),
+        nn.Sequential(make_head(latent_dim, head_cells, 2 * action_dim), NormalParamExtractor()),
         in_keys=[embedding_key],
         out_keys=[loc_key, scale_key],
     )
@@ -448,7 +486,11 @@ def make_afor_actor_critic(
         return_log_prob=True,
     )
     value_key = _sibling(observation_key, "state_value")
-    value_head = ValueOperator(make_head(1), in_keys=[embedding_key], out_keys=[value_key])
+    value_head = ValueOperator(
+        make_head(critic_latent_dim, critic_head_cells, 1),
+        in_keys=[embedding_key],
+        out_keys=[value_key],
+    )
     critic = TensorDictSequential(critic_trunk, value_head, selected_out_keys=[value_key])
     return actor, critic
 

@@ -120,6 +120,12 @@ def test_smoke_budget_is_two_iterations():
         (["algo.aggregation=mean"], ["algo", "aggregation", "mean"]),
         (["model.comm_radius=0"], ["model", "comm_radius"]),
         (["model.encoder_cells=[]"], ["model", "encoder_cells"]),
+        (["model.critic_encoder_cells=[32,0]"], ["model", "critic_encoder_cells", "[32, 0]"]),
+        (["model.critic_latent_dim=-3"], ["model", "critic_latent_dim", "-3"]),
+        (
+            ["model.shared_trunk=true", "model.critic_latent_dim=32"],
+            ["model", "shared_trunk=true", "critic_latent_dim"],
+        ),
         (["formation.name=hexagon"], ["formation", "hexagon"]),
         (["corridor.name=maze"], ["corridor", "maze"]),
         (["env.features=foo"], ["env", "foo"]),

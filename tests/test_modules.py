@@ -292,6 +292,39 @@ def test_layers_follow_the_paper():
         assert head[-1].out_features == out_features
 
 
+def test_critic_widths_are_its_own_and_default_to_the_actors():
+    widths = {"critic_encoder_cells": (8, 12), "critic_latent_dim": 10, "critic_head_cells": 6}
+    actor, critic = make_afor_actor_critic(make_specs(), comm_radius=1.0, **SMALL, **widths)
+    actor_trunk, critic_trunk = trunk_of(actor).module, critic[0].module
+    linears = [m for m in critic_trunk.encoder if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linears] == [8, 12, 10]
+    assert critic_trunk.message_passing.weight.weight.shape == (10, 10)
+    assert [m.out_features for m in critic[1].module if isinstance(m, torch.nn.Linear)] == [6, 1]
+    # The actor keeps its widths.
+    assert [m.out_features for m in actor_trunk.encoder if isinstance(m, torch.nn.Linear)] == [
+        16,
+        16,
+        16,
+        16,
+    ]
+    td = critic(actor(random_observation((4,))))
+    assert td["agents", "state_value"].shape == (4, N_AGENTS, 1)
+    # None: the actor's widths.
+    _, same = make_afor_actor_critic(make_specs(), comm_radius=1.0, **SMALL)
+    assert [p.shape for p in same.parameters()] == [p.shape for p in actor_trunk.parameters()] + [
+        torch.Size([16, 16]),
+        torch.Size([16]),
+        torch.Size([1, 16]),
+        torch.Size([1]),
+    ]
+    # A shared trunk: only the value head may have its own width.
+    actor, critic = make_afor_actor_critic(
+        make_specs(), comm_radius=1.0, shared_trunk=True, critic_head_cells=6, **SMALL
+    )
+    assert critic[0] is trunk_of(actor)
+    assert critic[1].module[0].out_features == 6
+
+
 # --- builder on a stub env -------------------------------------------------------------------
 
 
@@ -501,6 +534,14 @@ def test_non_positive_radius_is_refused(radius):
         (make_specs(), {"action_key": "action"}, "action key 'action' is not in"),
         (make_specs(), {"position_slice": slice(5, 7)}, r"slice\(5, 7, None\) selects 1 of"),
         (make_specs(), {"position_slice": slice(0, 3)}, r"slice\(0, 3, None\) selects 3 of"),
+        (make_specs(), {"critic_latent_dim": 0}, r"critic_latent_dim must be positive.*\[0\]"),
+        (make_specs(), {"critic_encoder_cells": ()}, r"critic_encoder_cells must be positive"),
+        (make_specs(), {"head_cells": -2}, r"head_cells must be positive.*\[-2\]"),
+        (
+            make_specs(),
+            {"shared_trunk": True, "critic_latent_dim": 8},
+            "shared_trunk=True.*critic_latent_dim must be None",
+        ),
     ],
 )
 def test_bad_arguments_are_refused_with_the_bad_value(specs, kwargs, message):

@@ -8,3 +8,8 @@ encoder_cells: [64, 64, 64]  # + the output layer: the paper's four linear layer
 latent_dim: 64
 head_cells: 64
 message_cells: 64  # DGNN's message MLP only
+# The critic's own widths (null: the actor's); with shared_trunk only critic_head_cells may be
+# set.
+critic_encoder_cells: null
+critic_latent_dim: null
+critic_head_cells: null
