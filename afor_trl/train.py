@@ -173,6 +173,13 @@ def make_loss_module(actor: ProbabilisticActor, critic: nn.Module, tc: TrainConf
     return loss_module
 
 
+def make_optimizer(loss_module: ClipPPOLoss, tc: TrainConfig) -> torch.optim.Adam:
+    """Adam over the loss module's parameters (actor and critic, each once), with torch's fused
+    kernel: one call per step for all the tensors, where the default runs several small ops on
+    each of them (26 for an AFOR pair)."""
+    return torch.optim.Adam(loss_module.parameters(), lr=tc.lr, fused=True)
+
+
 def expand_done_to_agents(batch: TensorDictBase, n_robots: int) -> None:
     """Copies the root ``("next", "done" | "terminated")`` ``[B, T, 1]`` to every robot,
     ``("next", "agents", ...)`` ``[B, T, n, 1]``, where the per-robot GAE reads them. Truncation
@@ -189,6 +196,27 @@ def add_advantages(batch: TensorDictBase, loss_module: ClipPPOLoss, n_robots: in
     expand_done_to_agents(batch, n_robots)
     with torch.no_grad():
         loss_module.value_estimator(batch)
+
+
+def loss_inputs(batch: TensorDictBase, loss_module: ClipPPOLoss) -> TensorDictBase:
+    """The entries of ``batch`` that ``loss_module`` reads once the advantages are in (the
+    networks' inputs, the action and its log-probability, the advantage and value target): a
+    minibatch drawn from them costs one index per entry, where the whole batch holds about
+    seven times as many (next states, reward terms, done flags)."""
+    keys = loss_module.tensor_keys
+    wanted = [
+        *loss_module.actor_network.in_keys,
+        *loss_module.critic_network.in_keys,
+        keys.action,
+        keys.sample_log_prob,
+        keys.advantage,
+        keys.value_target,
+    ]
+    if loss_module.clip_value is not None:  # the clipped value loss reads the rollout's values
+        wanted.append(keys.value)
+    # Keys an earlier network of the loss writes (the single-pass embedding) are not in batch.
+    present = set(batch.keys(include_nested=True, leaves_only=True))
+    return batch.select(*dict.fromkeys(key for key in wanted if key in present))
 
 
 class InterruptFlag:
@@ -268,7 +296,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
 
     # Loss: clipped PPO over every robot, GAE per robot; Adam over actor and critic.
     loss_module = make_loss_module(actor, critic, tc)
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=tc.lr)
+    optimizer = make_optimizer(loss_module, tc)
     scheduler = make_scheduler(optimizer, tc.schedule, tc.iterations)
 
     # Collection: frames_per_batch team-steps per iteration, num_envs sub-envs in lockstep.
@@ -323,7 +351,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     try:
         for batch in collector:
             add_advantages(batch, loss_module, config.n_robots)
-            replay_buffer.extend(batch.reshape(-1))
+            replay_buffer.extend(loss_inputs(batch, loss_module).reshape(-1))
 
             # PPO epochs over minibatches of whole teams.
             lr = scheduler.get_last_lr()[0]

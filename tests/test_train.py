@@ -24,6 +24,7 @@ from afor_trl.train import (
     add_advantages,
     eval_score,
     expand_done_to_agents,
+    loss_inputs,
     make_env,
     make_loss_module,
     make_scheduler,
@@ -209,6 +210,34 @@ def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
     target = data["value_target"][:, 2]
     torch.testing.assert_close(target[0], reward[0])  # terminated: no future
     torch.testing.assert_close(target[1], reward[1] + gamma * last_next_value[1])
+
+
+@pytest.mark.parametrize("shared_trunk", [False, True])
+def test_the_minibatch_entries_give_the_losses_of_the_whole_batch(shared_trunk):
+    torch.manual_seed(0)
+    env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=4)
+    actor, critic = make_afor_actor_critic(
+        env, comm_radius=2.0, latent_dim=16, head_cells=16, shared_trunk=shared_trunk
+    )
+    loss_module = make_loss_module(actor, critic, TrainConfig())
+    with torch.no_grad():
+        data = env.rollout(4, actor)
+    add_advantages(data, loss_module, 3)
+    inputs = loss_inputs(data, loss_module)
+    assert set(inputs.keys(include_nested=True, leaves_only=True)) == {
+        ("agents", "observation"),
+        ("agents", "position"),
+        ("agents", "action"),
+        ("agents", "action_log_prob"),
+        "advantage",
+        "value_target",
+    }
+    losses = []
+    for batch in (data, inputs):
+        torch.manual_seed(1)  # the entropy is estimated from a sample
+        losses.append(loss_module(batch.reshape(-1).clone()))
+    for key in ("loss_objective", "loss_critic", "loss_entropy"):
+        torch.testing.assert_close(losses[0][key], losses[1][key], rtol=0, atol=0)
 
 
 @pytest.mark.parametrize(
