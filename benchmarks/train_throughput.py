@@ -4,10 +4,11 @@ recipe on VMAS ``navigation`` (when ``vmas`` is installed), with the same settin
 One iteration = collect 6,000 frames (60 sub-envs × 100 steps), GAE, 10 epochs of 400-frame
 minibatches (150 Adam steps), as TorchRL's ``sota-implementations/multiagent/mappo_ippo.yaml``.
 Both run the same loop, built from the training script's own pieces (``make_loss_module``,
-``add_advantages``); evaluation, metrics and checkpoints are left out. Prints the median
-over the timed iterations. On a machine shared with other work, set ``OMP_NUM_THREADS=1``.
+``add_advantages``); evaluation, metrics and checkpoints are left out. The two setups take
+turns, one iteration each, so that both see the same load on a shared machine; the script
+prints each one's median over the timed iterations and the median of the paired ratios.
 
-    python benchmarks/train_throughput.py [--iterations 3] [--warmup 1] [--no-vmas]
+    python benchmarks/train_throughput.py [--iterations 5] [--warmup 1] [--no-vmas] [--set ...]
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import importlib.util
 import logging
 import statistics
 import time
+from collections.abc import Iterator
 
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule
@@ -30,7 +32,14 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, Value
 
 from afor_trl.config import TrainConfig, compose_config, validate
 from afor_trl.modules import make_afor_actor_critic
-from afor_trl.train import add_advantages, make_env, make_loss_module
+from afor_trl.train import (
+    LOSS_TERMS,
+    add_advantages,
+    loss_inputs,
+    make_env,
+    make_loss_module,
+    make_optimizer,
+)
 
 # The issue's PPO shape (TorchRL's MAPPO recipe); the AFOR modules and features are the shipped
 # defaults (conf/model/gnn.yaml, conf/config.yaml) unless --wide pins the 128-wide modules and
@@ -56,10 +65,11 @@ def iteration_seconds(
     tc: TrainConfig,
     n_agents: int,
     iterations: int,
-) -> list[float]:
-    """Wall-clock seconds of each of ``iterations`` PPO iterations (collection included)."""
+) -> Iterator[float]:
+    """Yields the wall-clock seconds of each of ``iterations`` PPO iterations (collection
+    included), one per ``next``, so that two setups can be timed in alternation."""
     loss_module = make_loss_module(actor, critic, tc)
-    optimizer = torch.optim.Adam(loss_module.parameters(), lr=tc.lr)
+    optimizer = make_optimizer(loss_module, tc)
     collector = Collector(
         env,
         actor,
@@ -73,24 +83,25 @@ def iteration_seconds(
         sampler=SamplerWithoutReplacement(),
         batch_size=tc.minibatch_size,
     )
-    seconds, tick = [], time.perf_counter()
-    for batch in collector:
-        add_advantages(batch, loss_module, n_agents)
-        replay_buffer.extend(batch.reshape(-1))
-        for _ in range(tc.epochs):
-            for _ in range(tc.frames_per_batch // tc.minibatch_size):
-                loss_td = loss_module(replay_buffer.sample())
-                loss = loss_td["loss_objective"] + loss_td["loss_critic"] + loss_td["loss_entropy"]
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(loss_module.parameters(), tc.max_grad_norm)
-                optimizer.step()
-                optimizer.zero_grad()
-        collector.update_policy_weights_()
-        now = time.perf_counter()
-        seconds.append(now - tick)
-        tick = now
-    collector.shutdown()
-    return seconds
+    batches = iter(collector)
+    try:
+        for _ in range(iterations):
+            tick = time.perf_counter()
+            batch = next(batches)
+            add_advantages(batch, loss_module, n_agents)
+            replay_buffer.extend(loss_inputs(batch, loss_module).reshape(-1))
+            for _ in range(tc.epochs):
+                for _ in range(tc.frames_per_batch // tc.minibatch_size):
+                    loss_td = loss_module(replay_buffer.sample())
+                    loss = sum(loss_td[key] for key in LOSS_TERMS)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(loss_module.parameters(), tc.max_grad_norm)
+                    optimizer.step()
+                    optimizer.zero_grad()
+            collector.update_policy_weights_()
+            yield time.perf_counter() - tick
+    finally:  # also when the caller closes the generator early
+        collector.shutdown()
 
 
 def afor_setup(
@@ -155,7 +166,7 @@ def vmas_mappo_setup(tc: TrainConfig) -> tuple[EnvBase, ProbabilisticActor, nn.M
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iterations", type=int, default=3, help="timed iterations")
+    parser.add_argument("--iterations", type=int, default=5, help="timed iterations")
     parser.add_argument("--warmup", type=int, default=1, help="untimed iterations first")
     parser.add_argument("--no-vmas", action="store_true", help="AFOR only")
     parser.add_argument(
@@ -195,15 +206,28 @@ def main() -> None:
     )
     print("| setup | s / iteration | frames / s |")
     print("|---|---:|---:|")
-    fps = {}
-    for name, (env, actor, critic, n_agents) in setups.items():
-        seconds = iteration_seconds(env, actor, critic, tc, n_agents, args.warmup + args.iterations)
-        median = statistics.median(seconds[args.warmup :])
-        fps[name] = tc.frames_per_batch / median
-        print(f"| {name} | {median:.2f} | {fps[name]:,.0f} |")
-    if len(fps) == 2:
-        afor, mappo = fps.values()
-        print(f"\nAFOR / MAPPO-on-VMAS throughput ratio: {afor / mappo:.2f}")
+    # The setups take turns, one iteration each, so that both see the same machine load; the
+    # ratio is the median of the paired ratios.
+    timers = {
+        name: iteration_seconds(env, actor, critic, tc, n_agents, args.warmup + args.iterations)
+        for name, (env, actor, critic, n_agents) in setups.items()
+    }
+    seconds: dict[str, list[float]] = {name: [] for name in setups}
+    for _ in range(args.warmup + args.iterations):
+        for name, timer in timers.items():
+            seconds[name].append(next(timer))
+    for timer in timers.values():
+        timer.close()
+    for name, values in seconds.items():
+        median = statistics.median(values[args.warmup :])
+        print(f"| {name} | {median:.2f} | {tc.frames_per_batch / median:,.0f} |")
+    if len(seconds) == 2:
+        afor, mappo = (values[args.warmup :] for values in seconds.values())
+        ratios = sorted(m / a for a, m in zip(afor, mappo, strict=True))
+        print(
+            f"\nAFOR / MAPPO-on-VMAS throughput ratio: {statistics.median(ratios):.2f} "
+            f"(median of {len(ratios)} paired iterations; range {ratios[0]:.2f}–{ratios[-1]:.2f})"
+        )
 
 
 if __name__ == "__main__":
