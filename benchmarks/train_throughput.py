@@ -50,6 +50,9 @@ WIDE_OVERRIDES = [
     "model.latent_dim=128",
     "model.head_cells=128",
     "model.message_cells=128",
+    "model.critic_encoder_cells=null",
+    "model.critic_latent_dim=null",
+    "model.critic_head_cells=null",
     "env.features=invariant",
     "env.n_rays=0",
 ]
