@@ -20,8 +20,10 @@ import logging
 import statistics
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
@@ -29,6 +31,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import ClipPPOLoss
 
 from afor_trl.config import TrainConfig, compose_config, validate
 from afor_trl.modules import make_afor_actor_critic
@@ -61,18 +64,42 @@ VMAS_MAX_STEPS = 100
 MAPPO_CELLS = 256  # mappo_ippo.py: depth 2, 256 cells, Tanh
 
 
-def iteration_seconds(
+@dataclass
+class PPOParts:
+    """The pieces of ``afor_trl.train``'s loop for one setup."""
+
+    loss_module: ClipPPOLoss
+    optimizer: torch.optim.Optimizer
+    collector: Collector
+    replay_buffer: ReplayBuffer
+    n_agents: int
+    max_grad_norm: float
+
+    def store(self, batch: TensorDictBase) -> None:
+        """GAE over a collected batch, then its loss inputs into the replay buffer."""
+        add_advantages(batch, self.loss_module, self.n_agents)
+        self.replay_buffer.extend(loss_inputs(batch, self.loss_module).reshape(-1))
+
+    def update(self) -> None:
+        """One PPO update on a fresh minibatch of the stored batch."""
+        loss_td = self.loss_module(self.replay_buffer.sample())
+        sum(loss_td[key] for key in LOSS_TERMS).backward()
+        torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        self.optimizer.zero_grad()
+
+
+def ppo_parts(
     env: EnvBase,
     actor: ProbabilisticActor,
     critic: nn.Module,
     tc: TrainConfig,
     n_agents: int,
     iterations: int,
-) -> Iterator[float]:
-    """Yields the wall-clock seconds of each of ``iterations`` PPO iterations (collection
-    included), one per ``next``, so that two setups can be timed in alternation."""
+) -> PPOParts:
+    """Loss, optimiser, a collector of ``iterations`` batches and the replay buffer, built as
+    ``afor_trl.train`` builds them."""
     loss_module = make_loss_module(actor, critic, tc)
-    optimizer = make_optimizer(loss_module, tc)
     collector = Collector(
         env,
         actor,
@@ -86,25 +113,32 @@ def iteration_seconds(
         sampler=SamplerWithoutReplacement(),
         batch_size=tc.minibatch_size,
     )
-    batches = iter(collector)
+    optimizer = make_optimizer(loss_module, tc)
+    return PPOParts(loss_module, optimizer, collector, replay_buffer, n_agents, tc.max_grad_norm)
+
+
+def iteration_seconds(
+    env: EnvBase,
+    actor: ProbabilisticActor,
+    critic: nn.Module,
+    tc: TrainConfig,
+    n_agents: int,
+    iterations: int,
+) -> Iterator[float]:
+    """Yields the wall-clock seconds of each of ``iterations`` PPO iterations (collection
+    included), one per ``next``, so that two setups can be timed in alternation."""
+    parts = ppo_parts(env, actor, critic, tc, n_agents, iterations)
+    batches = iter(parts.collector)
     try:
         for _ in range(iterations):
             tick = time.perf_counter()
-            batch = next(batches)
-            add_advantages(batch, loss_module, n_agents)
-            replay_buffer.extend(loss_inputs(batch, loss_module).reshape(-1))
-            for _ in range(tc.epochs):
-                for _ in range(tc.frames_per_batch // tc.minibatch_size):
-                    loss_td = loss_module(replay_buffer.sample())
-                    loss = sum(loss_td[key] for key in LOSS_TERMS)
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(loss_module.parameters(), tc.max_grad_norm)
-                    optimizer.step()
-                    optimizer.zero_grad()
-            collector.update_policy_weights_()
+            parts.store(next(batches))
+            for _ in range(tc.epochs * (tc.frames_per_batch // tc.minibatch_size)):
+                parts.update()
+            parts.collector.update_policy_weights_()
             yield time.perf_counter() - tick
     finally:  # also when the caller closes the generator early
-        collector.shutdown()
+        parts.collector.shutdown()
 
 
 def afor_setup(

@@ -21,61 +21,29 @@ import argparse
 import logging
 import statistics
 import time
-from dataclasses import dataclass
 
 import torch
-from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.objectives import ClipPPOLoss
-from train_throughput import VMAS_AGENTS, afor_setup, vmas_mappo_setup
-
-from afor_trl.train import LOSS_TERMS, add_advantages, loss_inputs, make_loss_module, make_optimizer
+from train_throughput import VMAS_AGENTS, PPOParts, afor_setup, ppo_parts, vmas_mappo_setup
 
 
-@dataclass
-class Setup:
-    loss_module: ClipPPOLoss
-    optimizer: torch.optim.Optimizer
-    replay_buffer: ReplayBuffer
-    max_grad_norm: float
-
-    def update(self) -> float:
-        """Seconds of one update on a fresh minibatch."""
-        tick = time.perf_counter()
-        loss_td = self.loss_module(self.replay_buffer.sample())
-        sum(loss_td[key] for key in LOSS_TERMS).backward()
-        torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.max_grad_norm)
-        self.optimizer.step()
-        self.optimizer.zero_grad()
-        return time.perf_counter() - tick
-
-
-def make_setup(overrides: list[str] | None, minibatch: int) -> Setup:
-    """An AFOR setting (``overrides`` for Hydra), or MAPPO on VMAS when ``overrides`` is None."""
-    env, actor, critic, tc, n_agents = afor_setup(False, overrides or [])
+def make_setup(overrides: list[str] | None, minibatch: int) -> PPOParts:
+    """An AFOR setting (``overrides`` for Hydra), or MAPPO on VMAS when ``overrides`` is None,
+    with one collected batch stored."""
+    minibatch_override = f"train.minibatch_size={minibatch}"
+    env, actor, critic, tc, n_agents = afor_setup(False, [*(overrides or []), minibatch_override])
     if overrides is None:
         env, actor, critic = vmas_mappo_setup(tc)
         n_agents = VMAS_AGENTS
-    loss_module = make_loss_module(actor, critic, tc)
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=tc.frames_per_batch,
-        total_frames=tc.frames_per_batch,
-        track_traj_ids=False,
-        auto_register_policy_transforms=False,
-    )
-    batch = next(iter(collector))
-    collector.shutdown()
-    add_advantages(batch, loss_module, n_agents)
-    replay_buffer = ReplayBuffer(
-        storage=LazyTensorStorage(tc.frames_per_batch),
-        sampler=SamplerWithoutReplacement(),
-        batch_size=minibatch,
-    )
-    replay_buffer.extend(loss_inputs(batch, loss_module).reshape(-1))
-    return Setup(loss_module, make_optimizer(loss_module, tc), replay_buffer, tc.max_grad_norm)
+    parts = ppo_parts(env, actor, critic, tc, n_agents, iterations=1)
+    parts.store(next(iter(parts.collector)))
+    parts.collector.shutdown()
+    return parts
+
+
+def timed_update(parts: PPOParts) -> float:
+    tick = time.perf_counter()
+    parts.update()
+    return time.perf_counter() - tick
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -97,7 +65,9 @@ def main() -> None:
     parser.add_argument("--mappo", action="store_true", help="also TorchRL's MAPPO on VMAS")
     parser.add_argument("--rounds", type=int, default=150, help="updates per setting")
     parser.add_argument("--warmup", type=int, default=10, help="untimed rounds first")
-    parser.add_argument("--minibatch", type=int, default=400, help="frames per minibatch")
+    parser.add_argument(
+        "--minibatch", type=int, default=400, help="frames per minibatch (divides 6,000)"
+    )
     args = parser.parse_args()
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     variants = dict(args.variant or [("shipped", [])])
@@ -111,7 +81,7 @@ def main() -> None:
     seconds: dict[str, list[float]] = {name: [] for name in setups}
     for _ in range(args.warmup + args.rounds):
         for name, setup in setups.items():
-            seconds[name].append(setup.update())
+            seconds[name].append(timed_update(setup))
     print(
         f"PPO update, {args.minibatch}-frame minibatch; torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads; median of {args.rounds} alternated updates\n"
