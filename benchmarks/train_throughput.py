@@ -117,17 +117,9 @@ def ppo_parts(
     return PPOParts(loss_module, optimizer, collector, replay_buffer, n_agents, tc.max_grad_norm)
 
 
-def iteration_seconds(
-    env: EnvBase,
-    actor: ProbabilisticActor,
-    critic: nn.Module,
-    tc: TrainConfig,
-    n_agents: int,
-    iterations: int,
-) -> Iterator[float]:
+def iteration_seconds(parts: PPOParts, tc: TrainConfig, iterations: int) -> Iterator[float]:
     """Yields the wall-clock seconds of each of ``iterations`` PPO iterations (collection
     included), one per ``next``, so that two setups can be timed in alternation."""
-    parts = ppo_parts(env, actor, critic, tc, n_agents, iterations)
     batches = iter(parts.collector)
     try:
         for _ in range(iterations):
@@ -245,12 +237,15 @@ def main() -> None:
     print("|---|---:|---:|")
     # The setups take turns, one iteration each, so that both see the same machine load; the
     # ratio is the median of the paired ratios.
+    iterations = args.warmup + args.iterations
     timers = {
-        name: iteration_seconds(env, actor, critic, tc, n_agents, args.warmup + args.iterations)
+        name: iteration_seconds(
+            ppo_parts(env, actor, critic, tc, n_agents, iterations), tc, iterations
+        )
         for name, (env, actor, critic, n_agents) in setups.items()
     }
     seconds: dict[str, list[float]] = {name: [] for name in setups}
-    for _ in range(args.warmup + args.iterations):
+    for _ in range(iterations):
         for name, timer in timers.items():
             seconds[name].append(next(timer))
     for timer in timers.values():

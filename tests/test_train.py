@@ -185,15 +185,22 @@ def test_one_iteration_of_other_setups(tmp_path, overrides):
     assert (tmp_path / "metrics.csv").exists() == ("logger=none" not in overrides)
 
 
-@pytest.mark.parametrize("shared_trunk", [False, True])
-def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
+def tiny_setup(shared_trunk: bool, max_steps: int, tc: TrainConfig):
+    """Two sub-envs of 3 robots, 16-wide AFOR modules and their loss."""
     torch.manual_seed(0)
-    env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=3)
+    env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=max_steps)
     actor, critic = make_afor_actor_critic(
         env, comm_radius=2.0, latent_dim=16, head_cells=16, shared_trunk=shared_trunk
     )
+    return env, actor, critic, make_loss_module(actor, critic, tc)
+
+
+@pytest.mark.parametrize("shared_trunk", [False, True])
+def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
     gamma = 0.5
-    loss_module = make_loss_module(actor, critic, TrainConfig(gamma=gamma, lmbda=0.9))
+    env, actor, critic, loss_module = tiny_setup(
+        shared_trunk, 3, TrainConfig(gamma=gamma, lmbda=0.9)
+    )
     assert loss_module.value_estimator.value_network is critic  # the full critic, trunk included
     with torch.no_grad():
         data = env.rollout(3, actor)
@@ -214,12 +221,7 @@ def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
 
 @pytest.mark.parametrize("shared_trunk", [False, True])
 def test_the_minibatch_entries_give_the_losses_of_the_whole_batch(shared_trunk):
-    torch.manual_seed(0)
-    env = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0, max_steps=4)
-    actor, critic = make_afor_actor_critic(
-        env, comm_radius=2.0, latent_dim=16, head_cells=16, shared_trunk=shared_trunk
-    )
-    loss_module = make_loss_module(actor, critic, TrainConfig())
+    env, actor, _, loss_module = tiny_setup(shared_trunk, 4, TrainConfig())
     with torch.no_grad():
         data = env.rollout(4, actor)
     add_advantages(data, loss_module, 3)
