@@ -9,7 +9,7 @@ latent_dim: 64
 head_cells: 64
 message_cells: 64  # DGNN's message MLP only
 # The critic's own widths (null: the actor's); with shared_trunk only critic_head_cells may be
-# set. A 32-wide critic makes an update about 20 % cheaper but solved 4 training seeds of 6,
+# set. A 32-wide critic makes an update 15–20 % cheaper but solved 4 training seeds of 6,
 # the 64-wide one 5 of 5 (results/train_tuning.md, third session).
 critic_encoder_cells: null
 critic_latent_dim: null
