@@ -182,6 +182,21 @@ def make_optimizer(loss_module: ClipPPOLoss, tc: TrainConfig) -> torch.optim.Ada
     return torch.optim.Adam(loss_module.parameters(), lr=tc.lr, fused=True)
 
 
+def optimizer_step(
+    loss_td: TensorDictBase,
+    loss_module: ClipPPOLoss,
+    optimizer: torch.optim.Optimizer,
+    max_grad_norm: float,
+) -> torch.Tensor:
+    """One step on the sum of a minibatch's PPO losses (:data:`LOSS_TERMS`), with the gradient
+    clipped to ``max_grad_norm``; returns the norm before clipping."""
+    sum(loss_td[key] for key in LOSS_TERMS).backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
+    optimizer.step()
+    optimizer.zero_grad()
+    return grad_norm
+
+
 def expand_done_to_agents(batch: TensorDictBase, n_robots: int) -> None:
     """Copies the root ``("next", "done" | "terminated")`` ``[B, T, 1]`` to every robot,
     ``("next", "agents", ...)`` ``[B, T, n, 1]``, where the per-robot GAE reads them. Truncation
@@ -367,13 +382,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                     if loss_logs and approx_kl(loss_td) > kl_stop:
                         stopped = True
                         break
-                    loss = sum(loss_td[key] for key in LOSS_TERMS)
-                    loss.backward()
-                    grad_norm = torch.nn.utils.clip_grad_norm_(
-                        loss_module.parameters(), tc.max_grad_norm
-                    )
-                    optimizer.step()
-                    optimizer.zero_grad()
+                    grad_norm = optimizer_step(loss_td, loss_module, optimizer, tc.max_grad_norm)
                     loss_logs.append(
                         loss_td.select(*LOSS_METRICS).detach().set("grad_norm", grad_norm)
                     )

@@ -36,12 +36,12 @@ from torchrl.objectives import ClipPPOLoss
 from afor_trl.config import TrainConfig, compose_config, validate
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.train import (
-    LOSS_TERMS,
     add_advantages,
     loss_inputs,
     make_env,
     make_loss_module,
     make_optimizer,
+    optimizer_step,
 )
 
 # The issue's PPO shape (TorchRL's MAPPO recipe); the AFOR modules and features are the shipped
@@ -83,10 +83,7 @@ class PPOParts:
     def update(self) -> None:
         """One PPO update on a fresh minibatch of the stored batch."""
         loss_td = self.loss_module(self.replay_buffer.sample())
-        sum(loss_td[key] for key in LOSS_TERMS).backward()
-        torch.nn.utils.clip_grad_norm_(self.loss_module.parameters(), self.max_grad_norm)
-        self.optimizer.step()
-        self.optimizer.zero_grad()
+        optimizer_step(loss_td, self.loss_module, self.optimizer, self.max_grad_norm)
 
 
 def ppo_parts(
