@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import pickle
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,14 +42,19 @@ CHECKPOINT_NAME = "checkpoint.pt"
 BEST_CHECKPOINT_NAME = "best_checkpoint.pt"
 # 2: actor and critic with separate trunks are one module each (afor_trl.modules.AFORNetwork);
 # their format-1 state dicts, of a TensorDictSequential (trunk, head), load into it as well.
-FORMAT_VERSION = 2
-READABLE_FORMAT_VERSIONS = (1, 2)
+# 3: the per-task entries (simulator, carrier, sampler, success tracker) are lists, one per
+# formation × team-size task; formats 1 and 2 hold one task's, read as a list of one.
+FORMAT_VERSION = 3
+READABLE_FORMAT_VERSIONS = (1, 2, 3)
 # Keys that may differ between a checkpoint's run and the run resuming it: they change neither
 # the data nor the updates (another device continues the run, though not bit for bit).
 RESUME_MAY_DIFFER = (
     "resume",
     "logger",
     "device",
+    "threads",
+    "train.test_episodes",
+    "train.test_team_sizes",
     "train.eval_every",
     "train.eval_episodes",
     "train.checkpoint_every",
@@ -56,6 +62,10 @@ RESUME_MAY_DIFFER = (
 
 # -------------------------------------------------------------------------------------------
 # whole training state
+
+
+def _listed(value: Any) -> list[Any]:
+    return list(value) if isinstance(value, list | tuple) else [value]
 
 
 def capture_training_state(
@@ -67,37 +77,40 @@ def capture_training_state(
     critic: nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
-    env: CorridorFormationEnv,
-    collector: Collector,
-    replay_buffer: ReplayBuffer,
-    tracker: SuccessTracker,
+    env: CorridorFormationEnv | Sequence[CorridorFormationEnv],
+    collector: Collector | Sequence[Collector],
+    replay_buffer: ReplayBuffer | Sequence[ReplayBuffer],
+    tracker: SuccessTracker | Sequence[SuccessTracker],
     history: list[dict[str, float]],
 ) -> dict[str, Any]:
     """The training state at the end of an iteration, for :func:`save_checkpoint` (it holds
-    references to live tensors: save it before training goes on)."""
+    references to live tensors: save it before training goes on). ``env``, ``collector``,
+    ``replay_buffer`` and ``tracker`` are one per training task (a run over several
+    formations or team sizes has one of each per task), or a single one."""
+    envs, collectors = _listed(env), _listed(collector)
     state = {
         "format_version": FORMAT_VERSION,
         "config": config,
-        "observation_dim": env.observation_spec["agents", "observation"].shape[-1],
+        "observation_dim": envs[0].observation_spec["agents", "observation"].shape[-1],
         "iteration": iteration,
         "frames": frames,
         "actor": actor.state_dict(),
         "critic": critic.state_dict(),
         "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(),
-        "simulator": env.sim.state_dict(),
+        "simulator": [e.sim.state_dict() for e in envs],
         # The observation the policy acts on next. TorchRL keeps it in the collector's private
         # carrier and does not serialise it ("runtime env state is not serialisable").
-        "carrier": collector._carrier.to_dict(),
+        "carrier": [c._carrier.to_dict() for c in collectors],
         # Its next permutation, which SamplerWithoutReplacement draws as soon as it runs out;
         # the stored frames themselves are replaced by the next batch.
-        "sampler": replay_buffer.sampler.state_dict(),
-        "success_tracker": tracker.collided,
+        "sampler": [rb.sampler.state_dict() for rb in _listed(replay_buffer)],
+        "success_tracker": [t.collided for t in _listed(tracker)],
         "rng": {"torch": torch.get_rng_state()},
         "history": history,
     }
-    if env.device.type == "cuda":
-        state["rng"]["cuda"] = torch.cuda.get_rng_state(env.device)
+    if envs[0].device.type == "cuda":
+        state["rng"]["cuda"] = torch.cuda.get_rng_state(envs[0].device)
     return state
 
 
@@ -108,25 +121,37 @@ def restore_training_state(
     critic: nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
-    env: CorridorFormationEnv,
-    collector: Collector,
-    replay_buffer: ReplayBuffer,
-    tracker: SuccessTracker,
+    env: CorridorFormationEnv | Sequence[CorridorFormationEnv],
+    collector: Collector | Sequence[Collector],
+    replay_buffer: ReplayBuffer | Sequence[ReplayBuffer],
+    tracker: SuccessTracker | Sequence[SuccessTracker],
 ) -> None:
-    """Loads ``state`` into freshly built training objects. Call it last before the loop: the
-    RNG state it restores must not be consumed by anything built afterwards."""
+    """Loads ``state`` into freshly built training objects (one per task, as captured). Call
+    it last before the loop: the RNG state it restores must not be consumed by anything built
+    afterwards."""
+    envs, collectors = _listed(env), _listed(collector)
+    buffers, trackers = _listed(replay_buffer), _listed(tracker)
+    # Format 1 and 2 checkpoints hold one task's entries, not lists.
+    per_task = {k: _listed(state[k]) for k in ("simulator", "carrier", "sampler")}
+    per_task["success_tracker"] = _listed(state["success_tracker"])
+    if any(len(v) != len(envs) for v in per_task.values()):
+        raise ConfigError(
+            f"the checkpoint holds {len(per_task['simulator'])} training tasks, this run "
+            f"{len(envs)}"
+        )
     actor.load_state_dict(state["actor"])
     critic.load_state_dict(state["critic"])
     optimizer.load_state_dict(state["optimizer"])
     scheduler.load_state_dict(state["scheduler"])
-    env.sim.load_state_dict(state["simulator"])
-    carrier = collector._carrier
-    carrier.update(TensorDict(state["carrier"], batch_size=carrier.batch_size))
-    replay_buffer.sampler.load_state_dict(state["sampler"])
-    tracker.collided = state["success_tracker"].clone()
+    for k, e in enumerate(envs):
+        e.sim.load_state_dict(per_task["simulator"][k])
+        carrier = collectors[k]._carrier
+        carrier.update(TensorDict(per_task["carrier"][k], batch_size=carrier.batch_size))
+        buffers[k].sampler.load_state_dict(per_task["sampler"][k])
+        trackers[k].collided = per_task["success_tracker"][k].clone()
     torch.set_rng_state(state["rng"]["torch"].cpu())
-    if "cuda" in state["rng"] and env.device.type == "cuda":
-        torch.cuda.set_rng_state(state["rng"]["cuda"].cpu(), env.device)
+    if "cuda" in state["rng"] and envs[0].device.type == "cuda":
+        torch.cuda.set_rng_state(state["rng"]["cuda"].cpu(), envs[0].device)
 
 
 # -------------------------------------------------------------------------------------------

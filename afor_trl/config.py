@@ -30,13 +30,14 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from afor_trl.modules import AGGREGATIONS
-from envs import CORRIDORS, FORMATIONS, RewardConfig
+from envs import CORRIDORS, FORMATIONS, RandomCorridorConfig, RewardConfig
 from envs.scenario import ScenarioConfig
 
 __all__ = [
     "AlgoConfig",
     "Config",
     "ConfigError",
+    "Curriculum",
     "CorridorConfig",
     "EnvConfig",
     "FormationConfig",
@@ -48,6 +49,11 @@ __all__ = [
     "config_dir",
     "validate",
 ]
+
+
+MAX_ROBOTS = 16
+MAX_SEED = 1_000_000
+MAX_TASKS = 64
 
 
 class ConfigError(ValueError):
@@ -62,6 +68,12 @@ class LoggerKind(Enum):
     csv = "csv"
     tensorboard = "tensorboard"
     none = "none"
+
+
+class Curriculum(Enum):
+    """``success``: corridor=random's difficulty rises with the training success rate."""
+
+    success = "success"
 
 
 class Schedule(Enum):
@@ -80,24 +92,68 @@ def _positive(value: float, name: str) -> None:
 
 @dataclass
 class FormationConfig:
-    """``formation/``: the team's template (SPEC §3)."""
+    """``formation/``: the team's template (SPEC §3), or a list of templates that one policy
+    trains on together (``formation=all``, or ``formation.name=[circle,line]``)."""
 
-    name: str = "wedge"
+    name: Any = "wedge"  # a name of envs.FORMATIONS, or a list of them
 
     def __post_init__(self) -> None:
-        if self.name not in FORMATIONS:
-            raise ValueError(f"name must be one of {sorted(FORMATIONS)}, got {self.name!r}")
+        names = list(self.name) if isinstance(self.name, list | tuple) else [self.name]
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"name must be a formation or a list of distinct ones, got {names}")
+        for name in names:
+            if name not in FORMATIONS:
+                raise ValueError(f"name must be one of {sorted(FORMATIONS)}, got {name!r}")
+        self.name = names[0] if len(names) == 1 else names
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The formations of the run, in order."""
+        return tuple(self.name) if isinstance(self.name, list) else (self.name,)
+
+
+# The fields of CorridorConfig that are the distribution of `random` (RandomCorridorConfig).
+RANDOM_FIELDS = tuple(f.name for f in dataclasses.fields(RandomCorridorConfig))
 
 
 @dataclass
 class CorridorConfig:
-    """``corridor/``: a corridor preset (SPEC §2)."""
+    """``corridor/``: a corridor preset (SPEC §2); for ``random``, the distribution it draws
+    from (the fields of :class:`envs.RandomCorridorConfig`, set in ``corridor/random.yaml``;
+    null for the fixed presets, which refuse them)."""
 
     name: str = "narrowing"
+    length: list[float] | None = None
+    narrow_parts: list[int] | None = None
+    narrow_width: list[float] | None = None
+    narrow_length: list[float] | None = None
+    open_width: list[float] | None = None
+    open_margin: float | None = None
+    ramp_length: list[float] | None = None
+    step_fraction: float | None = None
+    bend: float | None = None
+    vertices: int | None = None
+    difficulty: float | None = None
 
     def __post_init__(self) -> None:
         if self.name not in CORRIDORS:
             raise ValueError(f"name must be one of {sorted(CORRIDORS)}, got {self.name!r}")
+        given = {k: getattr(self, k) for k in RANDOM_FIELDS if getattr(self, k) is not None}
+        if self.name != "random" and given:
+            raise ValueError(
+                f"{sorted(given)} set for corridor {self.name!r}: these keys are the "
+                "distribution of corridor=random, and a fixed preset has none"
+            )
+        if self.name == "random":
+            self.params()  # RandomCorridorConfig's own checks
+
+    def params(self) -> RandomCorridorConfig | None:
+        """The distribution of ``random`` (unset fields: the simulator's defaults); ``None``
+        for a fixed preset."""
+        if self.name != "random":
+            return None
+        given = {k: getattr(self, k) for k in RANDOM_FIELDS if getattr(self, k) is not None}
+        return RandomCorridorConfig(**given)
 
 
 @dataclass
@@ -214,6 +270,17 @@ class TrainConfig:
     eval_episodes: int = 100
     checkpoint_every: int = 10  # iterations; a checkpoint is always written at the end
     stagger_episodes: bool = True  # first episodes truncated at random times (see the sim)
+    # The end-of-run test of best_checkpoint.pt on the test split (afor_trl.evaluation):
+    # episodes per cell (0: no test), and team sizes besides the run's own (null: the run's).
+    test_episodes: int = 100
+    test_team_sizes: list[int] | None = None
+    # Curriculum over corridor=random's `difficulty` (the narrow parts' depth): it starts at
+    # curriculum_start and rises by curriculum_step (up to corridor.difficulty) after each
+    # iteration whose training episodes reach a robot SR >= curriculum_threshold. Off: null.
+    curriculum: Curriculum | None = None
+    curriculum_start: float = 0.0
+    curriculum_step: float = 0.1
+    curriculum_threshold: float = 0.7
 
     def __post_init__(self) -> None:
         for name in (
@@ -231,7 +298,14 @@ class TrainConfig:
             _positive(getattr(self, name), name)
         if self.target_kl is not None:
             _positive(self.target_kl, "target_kl")
-        for name in ("entropy_coef", "critic_coef", "eval_every"):
+        if self.test_team_sizes is not None and (
+            not self.test_team_sizes or min(self.test_team_sizes) < 2
+        ):
+            raise ValueError(f"test_team_sizes must be team sizes >= 2, got {self.test_team_sizes}")
+        for name in ("curriculum_start", "curriculum_step", "curriculum_threshold"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        for name in ("entropy_coef", "critic_coef", "eval_every", "test_episodes"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 < self.gamma <= 1:
@@ -275,15 +349,60 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
-    n_robots: int = 5
+    n_robots: Any = 5  # a team size >= 2, or a list of them that one policy trains on
     seed: int = 0
     device: str = "cpu"
+    threads: int = 1  # torch's intra-op CPU threads for the run
     resume: str | None = None  # path of a checkpoint to continue from
     logger: LoggerKind = LoggerKind.csv
 
     def __post_init__(self) -> None:
-        if self.n_robots < 2:
-            raise ValueError(f"n_robots must be >= 2, got {self.n_robots}")
+        sizes = list(self.n_robots) if isinstance(self.n_robots, list | tuple) else [self.n_robots]
+        if not sizes or len(set(sizes)) != len(sizes):
+            raise ValueError(
+                f"n_robots must be a team size or a list of distinct ones, got {sizes}"
+            )
+        for n in sizes:
+            if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_ROBOTS:
+                raise ValueError(
+                    f"n_robots must be integers in [2, {MAX_ROBOTS}], got {n!r} in {sizes}"
+                )
+        self.n_robots = sizes[0] if len(sizes) == 1 else sizes
+        if not 0 <= self.seed < MAX_SEED:
+            raise ValueError(
+                f"seed must be in [0, {MAX_SEED}) (the validation and test splits' seeds lie "
+                f"above it, see afor_trl.evaluation.split_seed), got {self.seed}"
+            )
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        tasks = len(self.tasks)
+        if tasks > MAX_TASKS:
+            raise ValueError(
+                f"{tasks} formation × team-size tasks; at most {MAX_TASKS} train together"
+            )
+        tc = self.train
+        if tc.curriculum is not None and self.corridor.name != "random":
+            raise ValueError(
+                f"train.curriculum={tc.curriculum.value} moves corridor=random's difficulty; "
+                f"this run trains on corridor={self.corridor.name}"
+            )
+        for name in ("num_envs", "frames_per_batch"):
+            if getattr(tc, name) % tasks:
+                raise ValueError(
+                    f"train.{name}={getattr(tc, name)} must be a multiple of the number of "
+                    f"formation × team-size tasks ({tasks}): each task gets an equal share"
+                )
+        if tc.frames_per_batch // tasks < tc.frames_per_batch // tc.minibatch_size:
+            raise ValueError(
+                f"train.frames_per_batch={tc.frames_per_batch} gives each of the {tasks} tasks "
+                f"fewer frames than the {tc.frames_per_batch // tc.minibatch_size} minibatches "
+                "of an epoch"
+            )
+        if (tc.frames_per_batch // tasks) % (tc.num_envs // tasks):
+            raise ValueError(
+                f"train.frames_per_batch / tasks = {tc.frames_per_batch // tasks} must be a "
+                f"multiple of train.num_envs / tasks = {tc.num_envs // tasks}"
+            )
         try:
             device = torch.device(self.device)
         except RuntimeError as err:
@@ -304,8 +423,28 @@ class Config:
                 "logger=tensorboard needs the tensorboard package: pip install tensorboard"
             )
 
+    @property
+    def team_sizes(self) -> tuple[int, ...]:
+        """The team sizes of the run, in order."""
+        return tuple(self.n_robots) if isinstance(self.n_robots, list) else (self.n_robots,)
+
+    @property
+    def tasks(self) -> tuple[tuple[str, int], ...]:
+        """``(formation, n_robots)`` of every task the run trains on together: each formation
+        at each team size."""
+        return tuple((f, n) for f in self.formation.names for n in self.team_sizes)
+
 
 ConfigStore.instance().store(name="config_schema", node=Config)
+
+
+def _join(value: Any) -> str:
+    """``a-b-c`` for a list, the value itself otherwise: run-directory names of list keys."""
+    return "-".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
+
+
+if not OmegaConf.has_resolver("afor_join"):
+    OmegaConf.register_new_resolver("afor_join", _join)
 
 
 def _check(node: DictConfig, path: str) -> None:

@@ -40,9 +40,13 @@ __all__ = [
     "single_pass_loss_networks",
 ]
 
-AGGREGATIONS = ("afor", "dgnn")
-"""``"afor"``: the paper's ``Σ_j W (z_j − z_i)``; ``"dgnn"``: ``Σ_j MLP(z_j − z_i)``
-(Blumenkamp et al., ICRA 2022)."""
+AGGREGATIONS = ("afor", "afor_split", "afor_mean", "dgnn")
+"""``"afor"``: the paper's eq. (1) as written, ``W z_i + Σ_j W (z_j − z_i)``;
+``"afor_split"``: separate self and neighbour weights, ``W_s z_i + W_n Σ_j (z_j − z_i)``;
+``"afor_mean"``: the same with the mean over neighbours, ``W_s z_i + W_n mean_j (z_j − z_i)``
+(a robot's own weight no longer depends on its degree, nor the scale on the team size);
+``"dgnn"``: ``W z_i + Σ_j MLP(z_j − z_i)`` (Blumenkamp et al., ICRA 2022)."""
+SPLIT_AGGREGATIONS = ("afor_split", "afor_mean")
 
 # The paper gives no layer widths (they are in its unpublished supplement).
 DEFAULT_ENCODER_CELLS = (128, 128, 128)
@@ -135,7 +139,11 @@ class AFORMessagePassing(nn.Module):
         self.comm_radius = _check_comm_radius(comm_radius)
         self.aggregation = aggregation
         self.normalize_by_degree = normalize_by_degree
-        self.weight = nn.Linear(in_features, out_features, bias=False, device=device)
+        # The split forms apply [W_s W_n] to [z_i, m_i] (m_i the neighbour term): one product.
+        split = aggregation in SPLIT_AGGREGATIONS
+        self.weight = nn.Linear(
+            2 * in_features if split else in_features, out_features, bias=False, device=device
+        )
         self.message = (
             MLP(
                 in_features=in_features,
@@ -152,6 +160,16 @@ class AFORMessagePassing(nn.Module):
     def forward(self, z: Tensor, positions: Tensor) -> Tensor:
         adjacency = radius_graph(positions, self.comm_radius).to(z.dtype)
         degree = adjacency.sum(-1, keepdim=True)
+        if self.aggregation in SPLIT_AGGREGATIONS:
+            # m_i = s_i Σ_j A_ij (z_j − z_i) = (N z)_i, N = s (A − diag(deg)), s = 1 for the sum
+            # and 1 / max(deg, 1) for the mean (an isolated robot's m_i is 0).
+            mixing = adjacency
+            diagonal = degree.squeeze(-1)
+            if self.aggregation == "afor_mean" or self.normalize_by_degree:
+                scale = degree.clamp_min(1.0)
+                mixing, diagonal = adjacency / scale, diagonal / scale.squeeze(-1)
+            mixing.diagonal(dim1=-2, dim2=-1).copy_(-diagonal)
+            return self.weight(torch.cat([z, mixing @ z], dim=-1))
         if self.message is None:
             # z_i + s_i Σ_j A_ij (z_j − z_i) = (M z)_i with M = I + s (A − diag(deg)), s the
             # degree normalisation (1 for the plain sum): one [n, n] × [n, F] product, where the

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 # A bare Figure draws to files through Agg without pyplot: no GUI, no global backend switch.
@@ -31,6 +32,7 @@ METRICS = (
     "train/episodes",  # episodes that ended in the batch
     "train/sr",
     "train/team_success",
+    "train/difficulty",  # corridor=random's difficulty under train.curriculum
     "loss/objective",
     "loss/critic",
     "loss/entropy",
@@ -57,15 +59,24 @@ class RunLog:
         run_dir: the run's directory.
         kind: which files to write, see :class:`~afor_trl.config.LoggerKind`.
         history: rows already logged by the run this one resumes; written first.
+        extra_metrics: columns after :data:`METRICS`, e.g. a multi-task run's per-task
+            validation SR ``eval/sr/<formation>_n<size>``.
     """
 
-    def __init__(self, run_dir: Path, kind: LoggerKind, history: list[dict[str, float]]) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        kind: LoggerKind,
+        history: list[dict[str, float]],
+        extra_metrics: Sequence[str] = (),
+    ) -> None:
         self.run_dir = run_dir
         self.history: list[dict[str, float]] = []
         self._file = self._csv = self._tensorboard = None
         if kind is not LoggerKind.none:
             self._file = open(run_dir / METRICS_FILE, "w", newline="")
-            self._csv = csv.DictWriter(self._file, fieldnames=METRICS, restval="")
+            fields = (*METRICS, *extra_metrics)
+            self._csv = csv.DictWriter(self._file, fieldnames=fields, restval="")
             self._csv.writeheader()
         if kind is LoggerKind.tensorboard:
             from torchrl.record.loggers import TensorboardLogger

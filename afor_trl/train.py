@@ -22,13 +22,15 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -49,6 +51,13 @@ from afor_trl.checkpoint import (
 )
 from afor_trl.config import Config, ConfigError, Schedule, TrainConfig, config_dir, validate
 from afor_trl.env import CorridorFormationEnv
+from afor_trl.evaluation import (
+    evaluate_cells,
+    make_env,
+    split_seed,
+    test_cells,
+    write_test_report,
+)
 from afor_trl.metrics import SuccessTracker, evaluate
 from afor_trl.modules import make_afor_actor_critic, shared_trunk_of, single_pass_loss_networks
 from afor_trl.run_log import RunLog
@@ -57,6 +66,7 @@ from envs import REWARD_TERMS, formation_offsets
 __all__ = [
     "add_advantages",
     "expand_done_to_agents",
+    "Task",
     "main",
     "make_env",
     "make_loss_module",
@@ -66,8 +76,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-# Evaluation episodes come from their own seed, disjoint from the training env's stream.
-EVAL_SEED_OFFSET = 1_000_003
+TEST_METRICS_NAME = "test_metrics.json"  # the end-of-run test of best_checkpoint.pt
 # The terms ClipPPOLoss returns apart (each already weighted by its coefficient).
 LOSS_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
 # ClipPPOLoss outputs → metric names of afor_trl.run_log.METRICS.
@@ -82,20 +91,6 @@ LOSS_METRICS = {
 }
 EXIT_BAD_CONFIG = 2  # as argparse: the command line is wrong
 EXIT_INTERRUPTED = 130  # the shell's code for a process ended by Ctrl-C (128 + SIGINT)
-
-
-def make_env(config: Config, num_envs: int, seed: int) -> CorridorFormationEnv:
-    """The corridor env of ``config`` with ``num_envs`` sub-envs, seeded with ``seed``."""
-    return CorridorFormationEnv(
-        num_envs=num_envs,
-        n_robots=config.n_robots,
-        formation=config.formation.name,
-        corridor=config.corridor.name,
-        device=config.device,
-        seed=seed,
-        reward=dataclasses.asdict(config.algo.reward),
-        **config.env.options(),
-    )
 
 
 def make_scheduler(
@@ -180,14 +175,18 @@ def make_optimizer(loss_module: ClipPPOLoss, tc: TrainConfig) -> torch.optim.Ada
 
 
 def optimizer_step(
-    loss_td: TensorDictBase,
+    loss_td: TensorDictBase | Sequence[TensorDictBase],
     loss_module: ClipPPOLoss,
     optimizer: torch.optim.Optimizer,
     max_grad_norm: float,
 ) -> torch.Tensor:
     """One step on the sum of a minibatch's PPO losses (:data:`LOSS_TERMS`), with the gradient
-    clipped to ``max_grad_norm``; returns the norm before clipping."""
-    sum(loss_td[key] for key in LOSS_TERMS).backward()
+    clipped to ``max_grad_norm``; returns the norm before clipping. Given several minibatches'
+    losses (one per task of a run), it steps on the mean of their sums."""
+    if isinstance(loss_td, TensorDictBase):
+        sum(loss_td[key] for key in LOSS_TERMS).backward()
+    else:
+        (sum(sum(td[key] for key in LOSS_TERMS) for td in loss_td) / len(loss_td)).backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
     optimizer.step()
     optimizer.zero_grad()
@@ -273,6 +272,79 @@ def _mean(values: torch.Tensor) -> float:
     return values.float().mean().item() if values.numel() else math.nan
 
 
+@dataclass
+class Task:
+    """One formation at one team size of a run: its training env, collector, replay buffer and
+    success tracker, and its validation env. A run over several formations or team sizes
+    trains one policy on all its tasks at once (each batch holds an equal share of every
+    task's frames; each PPO step averages their losses)."""
+
+    formation: str
+    n_robots: int
+    env: CorridorFormationEnv
+    eval_env: CorridorFormationEnv
+    eval_seed: int
+    desired: torch.Tensor  # [n, n] template distances, for the formation error
+    collector: Collector | None = None
+    replay_buffer: ReplayBuffer | None = None
+    tracker: SuccessTracker | None = None
+
+    @property
+    def name(self) -> str:
+        return f"{self.formation}_n{self.n_robots}"
+
+
+def make_tasks(config: Config) -> list[Task]:
+    """The run's tasks with their envs: training sub-envs from the ``train`` split's seeds,
+    validation episodes from the ``validation`` split's (:func:`~afor_trl.evaluation.split_seed`;
+    a single task's are the run's ``seed`` and ``seed + 1_000_003``, as in earlier versions)."""
+    tc, tasks = config.train, []
+    share = len(config.tasks)
+    for k, (formation, n) in enumerate(config.tasks):
+        eval_seed = split_seed("validation", config.seed, k)
+        offsets = formation_offsets(formation, n).to(config.device)
+        tasks.append(
+            Task(
+                formation=formation,
+                n_robots=n,
+                env=make_env(
+                    config,
+                    tc.num_envs // share,
+                    split_seed("train", config.seed, k),
+                    formation=formation,
+                    n_robots=n,
+                ),
+                eval_env=make_env(
+                    config,
+                    math.ceil(tc.eval_episodes / share),
+                    eval_seed,
+                    formation=formation,
+                    n_robots=n,
+                ),
+                eval_seed=eval_seed,
+                desired=torch.cdist(offsets, offsets),
+            )
+        )
+    return tasks
+
+
+def set_difficulty(tasks: list[Task], difficulty: float) -> None:
+    """Sets the difficulty of every task's training corridors (``random``), for the corridors
+    drawn at their next resets."""
+    for task in tasks:
+        task.env.sim.corridor_params.difficulty = difficulty
+
+
+def validate_policy(tasks: list[Task], actor: nn.Module, max_steps: int) -> dict[str, float]:
+    """The validation metrics of ``actor`` on every task's episodes: each metric's mean over the
+    tasks, and with several tasks ``sr/<task>`` for each."""
+    per_task = [evaluate(t.eval_env, actor, max_steps, t.desired, t.eval_seed) for t in tasks]
+    metrics = {k: sum(m[k] for m in per_task) / len(per_task) for k in per_task[0]}
+    if len(tasks) > 1:
+        metrics.update({f"sr/{t.name}": m["sr"] for t, m in zip(tasks, per_task, strict=True)})
+    return metrics
+
+
 def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     """Runs the training of a composed config (see ``conf/config.yaml``), writing its outputs
     in ``run_dir``.
@@ -293,19 +365,34 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     run_dir.mkdir(parents=True, exist_ok=True)
     device = torch.device(config.device)
     tc = config.train
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        return _train(config, config_dict, run_dir, device, tc, started)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(
+    config: Config,
+    config_dict: dict,
+    run_dir: Path,
+    device: torch.device,
+    tc: TrainConfig,
+    started: float,
+) -> dict[str, float]:
     torch.manual_seed(config.seed)
     checkpoint = load_checkpoint(config.resume, device) if config.resume else None
 
-    # Environments: the training batch, and a separate one for evaluation.
-    env = make_env(config, tc.num_envs, config.seed)
-    eval_env = make_env(config, tc.eval_episodes, config.seed + EVAL_SEED_OFFSET)
+    # Environments: per task, the training batch and a separate one for validation.
+    tasks = make_tasks(config)
+    env = tasks[0].env
     observation_dim = env.observation_spec["agents", "observation"].shape[-1]
     if checkpoint is not None:
         check_compatible(checkpoint, config_dict, observation_dim, config.resume)
-    offsets = formation_offsets(config.formation.name, config.n_robots).to(device)
-    desired = torch.cdist(offsets, offsets)  # d_ij of the template, for the formation error
 
-    # Policy and critic: the AFOR hierarchy (or DGNN's aggregation), one set for all robots.
+    # Policy and critic: the AFOR hierarchy (or DGNN's aggregation), one set for all robots of
+    # every task (the modules do not depend on the team size).
     actor, critic = make_afor_actor_critic(env, **dataclasses.asdict(config.model), device=device)
 
     # Loss: clipped PPO over every robot, GAE per robot; Adam over actor and critic.
@@ -313,28 +400,41 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     optimizer = make_optimizer(loss_module, tc)
     scheduler = make_scheduler(optimizer, tc.schedule, tc.iterations)
 
-    # Collection: frames_per_batch team-steps per iteration, num_envs sub-envs in lockstep.
+    # Collection: frames_per_batch team-steps per iteration, shared equally by the tasks.
     iteration, frames = (checkpoint["iteration"], checkpoint["frames"]) if checkpoint else (0, 0)
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=tc.frames_per_batch,
-        total_frames=tc.iterations * tc.frames_per_batch - frames,
-        device=device,
-        storing_device=device,
-        # Trajectory ids are unused (GAE reads the done flags) and need no checkpointing.
-        track_traj_ids=False,
-        # The policy is not recurrent: the env stays as built (no InitTracker appended).
-        auto_register_policy_transforms=False,
-    )
-    if tc.stagger_episodes:  # after the collector's reset; a resumed run restores its own
-        env.sim.stagger_episodes()
-    replay_buffer = ReplayBuffer(
-        storage=LazyTensorStorage(tc.frames_per_batch, device=device),
-        sampler=SamplerWithoutReplacement(),
-        batch_size=tc.minibatch_size,
-    )
-    tracker = SuccessTracker(tc.num_envs, config.n_robots, device)
+    share = len(tasks)
+    task_frames = tc.frames_per_batch // share
+    minibatches = tc.frames_per_batch // tc.minibatch_size
+    for task in tasks:
+        task.collector = Collector(
+            task.env,
+            actor,
+            frames_per_batch=task_frames,
+            total_frames=(tc.iterations * tc.frames_per_batch - frames) // share,
+            device=device,
+            storing_device=device,
+            # Trajectory ids are unused (GAE reads the done flags) and need no checkpointing.
+            track_traj_ids=False,
+            # The policy is not recurrent: the env stays as built (no InitTracker appended).
+            auto_register_policy_transforms=False,
+        )
+        if tc.stagger_episodes:  # after the collector's reset; a resumed run restores its own
+            task.env.sim.stagger_episodes()
+        task.replay_buffer = ReplayBuffer(
+            storage=LazyTensorStorage(task_frames, device=device),
+            sampler=SamplerWithoutReplacement(drop_last=task_frames % minibatches != 0),
+            batch_size=task_frames // minibatches,
+        )
+        task.tracker = SuccessTracker(task.env.batch_size[0], task.n_robots, device)
+
+    def training_objects() -> dict:
+        return {
+            "env": [t.env for t in tasks],
+            "collector": [t.collector for t in tasks],
+            "replay_buffer": [t.replay_buffer for t in tasks],
+            "tracker": [t.tracker for t in tasks],
+        }
+
     if checkpoint is not None:
         restore_training_state(
             checkpoint,
@@ -342,13 +442,13 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
             critic=critic,
             optimizer=optimizer,
             scheduler=scheduler,
-            env=env,
-            collector=collector,
-            replay_buffer=replay_buffer,
-            tracker=tracker,
+            **training_objects(),
         )
         log.info("resumed %s at iteration %d, %d frames", config.resume, iteration, frames)
-    run_log = RunLog(run_dir, config.logger, checkpoint["history"] if checkpoint else [])
+    extra = [f"eval/sr/{t.name}" for t in tasks] if share > 1 else []
+    run_log = RunLog(
+        run_dir, config.logger, checkpoint["history"] if checkpoint else [], extra_metrics=extra
+    )
     if run_log.history:  # a resumed run's clock goes on from its last row
         started -= run_log.history[-1].get("time/elapsed_s", 0.0)
     checkpoint_path = run_dir / CHECKPOINT_NAME
@@ -357,66 +457,98 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     # the best score of its history.
     best_score = max((eval_score(r) for r in run_log.history if "eval/sr" in r), default=None)
 
+    # The curriculum's difficulty, as the last logged row left it (a resumed run goes on there).
+    difficulty = None
+    if tc.curriculum is not None:
+        top = config.corridor.params().difficulty
+        difficulty = min(top, tc.curriculum_start)
+        if checkpoint is not None:
+            difficulty = checkpoint.get("difficulty", difficulty)
+        set_difficulty(tasks, difficulty)
+
     row = run_log.history[-1] if run_log.history else {}  # a finished run resumed: its last row
     progress = tqdm(total=tc.iterations * tc.frames_per_batch, initial=frames, unit="frame")
     last_sr = last_eval_sr = math.nan
     interrupt = InterruptFlag()
     tick = time.perf_counter()
+    finished = False
     try:
-        for batch in collector:
-            add_advantages(batch, loss_module, config.n_robots)
-            replay_buffer.extend(loss_inputs(batch, loss_module).reshape(-1))
+        for batches in zip(*(t.collector for t in tasks), strict=True):
+            for task, batch in zip(tasks, batches, strict=True):
+                add_advantages(batch, loss_module, task.n_robots)
+                task.replay_buffer.extend(loss_inputs(batch, loss_module).reshape(-1))
 
-            # PPO epochs over minibatches of whole teams.
+            # PPO epochs over minibatches of whole teams, each step over every task.
             lr = scheduler.get_last_lr()[0]
             loss_logs = []
             kl_stop = math.inf if tc.target_kl is None else 1.5 * tc.target_kl
             stopped = False
             for _ in range(tc.epochs):
-                for _ in range(tc.frames_per_batch // tc.minibatch_size):
-                    loss_td = loss_module(replay_buffer.sample())
+                for _ in range(minibatches):
+                    loss_tds = [loss_module(t.replay_buffer.sample()) for t in tasks]
                     # KL early stop, checked before the step (never before the first one).
-                    if loss_logs and approx_kl(loss_td) > kl_stop:
+                    if loss_logs and _task_mean([approx_kl(td) for td in loss_tds]) > kl_stop:
                         stopped = True
                         break
-                    grad_norm = optimizer_step(loss_td, loss_module, optimizer, tc.max_grad_norm)
-                    loss_logs.append(
-                        loss_td.select(*LOSS_METRICS).detach().set("grad_norm", grad_norm)
+                    grad_norm = optimizer_step(
+                        loss_tds[0] if share == 1 else loss_tds,
+                        loss_module,
+                        optimizer,
+                        tc.max_grad_norm,
                     )
+                    logged = [td.select(*LOSS_METRICS).detach() for td in loss_tds]
+                    if share > 1:  # per-robot entries (explained variance) differ in size
+                        logged = TensorDict(
+                            {
+                                key: torch.stack([td[key].float().mean() for td in logged]).mean()
+                                for key in LOSS_METRICS
+                            }
+                        )
+                    else:
+                        logged = logged[0]
+                    loss_logs.append(logged.set("grad_norm", grad_norm))
                 if stopped:
                     break
             scheduler.step()
-            collector.update_policy_weights_()
+            for task in tasks:
+                task.collector.update_policy_weights_()
             iteration += 1
-            frames += batch.numel()
+            numel = sum(batch.numel() for batch in batches)
+            frames += numel
 
-            # Metrics of the iteration.
-            successes = tracker.update(batch)
+            # Metrics of the iteration (means over the tasks' batches).
+            successes = [t.tracker.update(b) for t, b in zip(tasks, batches, strict=True)]
+            robot_success = torch.cat([s.reshape(-1) for s in successes])
+            team_success = torch.cat([s.all(-1) for s in successes])
             losses = torch.stack(loss_logs)
             now = time.perf_counter()
+
             row = {
                 "iteration": iteration,
                 "frames": frames,
                 "time/iteration_s": now - tick,
-                "time/fps": batch.numel() / (now - tick),
+                "time/fps": numel / (now - tick),
                 "optim/lr": lr,
-                "train/reward": batch["next", "agents", "reward"].mean().item(),
+                "train/reward": _batch_mean(batches, ("next", "agents", "reward")),
                 **{
-                    f"train/term/{term}": batch["next", "agents", "info", term].mean().item()
+                    f"train/term/{term}": _batch_mean(batches, ("next", "agents", "info", term))
                     for term in REWARD_TERMS
                 },
-                "train/episodes": successes.shape[0],
-                "train/sr": _mean(successes),
-                "train/team_success": _mean(successes.all(-1)),
+                "train/episodes": team_success.shape[0],
+                "train/sr": _mean(robot_success),
+                "train/team_success": _mean(team_success),
                 **{name: losses[key].mean().item() for key, name in LOSS_METRICS.items()},
                 "optim/grad_norm": losses["grad_norm"].mean().item(),
                 "optim/updates": len(loss_logs),
             }
+            if difficulty is not None:
+                row["train/difficulty"] = difficulty  # what this iteration's resets drew with
+                if robot_success.numel() and row["train/sr"] >= tc.curriculum_threshold:
+                    difficulty = min(top, round(difficulty + tc.curriculum_step, 6))
+                    set_difficulty(tasks, difficulty)
             is_best = False
             if (tc.eval_every and iteration % tc.eval_every == 0) or iteration == tc.iterations:
-                metrics = evaluate(
-                    eval_env, actor, config.env.max_steps, desired, config.seed + EVAL_SEED_OFFSET
-                )
+                metrics = validate_policy(tasks, actor, config.env.max_steps)
                 row.update({f"eval/{name}": value for name, value in metrics.items()})
                 score = eval_score(row)
                 is_best = best_score is None or score > best_score
@@ -432,7 +564,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                 )
             row["time/elapsed_s"] = time.perf_counter() - started
             run_log.log(row)
-            last_sr = row["train/sr"] if successes.numel() else last_sr
+            last_sr = row["train/sr"] if robot_success.numel() else last_sr
             last_eval_sr = row.get("eval/sr", last_eval_sr)
             progress.set_postfix(
                 reward=f"{row['train/reward']:.3f}",
@@ -440,7 +572,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                 eval_sr=f"{last_eval_sr:.2f}",
                 refresh=False,
             )
-            progress.update(batch.numel())
+            progress.update(numel)
 
             # Checkpoint at the end of an iteration: the state is consistent there.
             periodic = (
@@ -457,12 +589,11 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                     critic=critic,
                     optimizer=optimizer,
                     scheduler=scheduler,
-                    env=env,
-                    collector=collector,
-                    replay_buffer=replay_buffer,
-                    tracker=tracker,
                     history=run_log.history,
+                    **training_objects(),
                 )
+                if difficulty is not None:  # the next iteration's, for a resumed run
+                    state["difficulty"] = difficulty
                 if periodic:
                     save_checkpoint(state, checkpoint_path)
                 if is_best:
@@ -478,14 +609,51 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
                 )
                 raise KeyboardInterrupt
             tick = time.perf_counter()
+        finished = True
     finally:
         interrupt.restore()
         progress.close()
-        collector.shutdown()
+        for task in tasks:
+            task.collector.shutdown()
         if run_log.history:
             run_log.plot()
         run_log.close()
+    if finished and tc.test_episodes and best_path.is_file():
+        run_test(config, actor, best_path, run_dir)
     return row
+
+
+def run_test(config: Config, actor: nn.Module, best_path: Path, run_dir: Path) -> list[dict]:
+    """The test split (:func:`~afor_trl.evaluation.test_cells`) on the policy of
+    ``best_path`` (chosen on the validation split), written to ``run_dir/test_metrics.json``
+    and ``.md``; the test never feeds back into training or selection."""
+    tc = config.train
+    actor.load_state_dict(load_checkpoint(best_path, config.device)["actor"])
+    sizes = dict.fromkeys([*config.team_sizes, *(tc.test_team_sizes or [])])
+    cells = test_cells(config, list(sizes))
+    tick = time.perf_counter()
+    rows = evaluate_cells(actor, config, cells, episodes=tc.test_episodes, split="test")
+    path = run_dir / TEST_METRICS_NAME
+    write_test_report(rows, path, f"Test split of {best_path}")
+    log.info(
+        "test split: %d cells of %d episodes in %.0f s, mean SR %.3f, in %s",
+        len(rows),
+        tc.test_episodes,
+        time.perf_counter() - tick,
+        sum(r["sr"] for r in rows) / len(rows),
+        path,
+    )
+    return rows
+
+
+def _batch_mean(batches: Sequence[TensorDictBase], key: tuple[str, ...]) -> float:
+    """The mean of ``key`` over each task's batch, then over the tasks."""
+    return _task_mean([b[key].mean().item() for b in batches])
+
+
+def _task_mean(values: list) -> float:
+    """The mean over tasks; a single task's value as it is."""
+    return values[0] if len(values) == 1 else sum(values) / len(values)
 
 
 @hydra.main(config_path=str(config_dir()), config_name="config", version_base=None)

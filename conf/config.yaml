@@ -36,7 +36,7 @@ env:
 
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}_${formation.name}_${corridor.name}_n${n_robots}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}_${afor_join:${formation.name}}_${corridor.name}_n${afor_join:${n_robots}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}

@@ -6,7 +6,7 @@ PettingZoo (``afor_trl.pettingzoo_env``) or a plain loop.
 
 from envs.corridor import Corridor, segment_distance
 from envs.formations import FORMATIONS, formation_offsets
-from envs.presets import CORRIDORS
+from envs.presets import CORRIDORS, RandomCorridorConfig
 from envs.scenario import FEATURE_SETS, FEATURES, REWARD_TERMS, CorridorFormationSim, RewardConfig
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "FORMATIONS",
     "REWARD_TERMS",
     "Corridor",
+    "RandomCorridorConfig",
     "CorridorFormationSim",
     "RewardConfig",
     "formation_offsets",

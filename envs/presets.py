@@ -21,7 +21,6 @@ from envs.corridor import (
     NARROWING_CIRCLE_WIDTHS,
     NARROWING_WIDTHS,
     Corridor,
-    _interpolate_controls,
     s_curve,
     staircase,
 )
@@ -35,11 +34,79 @@ BRIDGE_LENGTH = 2.5
 CURVED_WIDTHS = (1.8, 1.0, 1.6, 0.9, 1.4)
 CURVED_BEND = 0.45
 
-RANDOM_VERTICES = 17
-RANDOM_LENGTH = (2.5, 4.5)
-RANDOM_WIDTH = (0.8, 2.0)
-RANDOM_BEND = 0.05  # bend amplitudes as a fraction of the length: radius of curvature >= 1.2 m
-RANDOM_LEAD = 0.25
+RANDOM_LEAD = 0.25  # straight lead-in and lead-out of a random corridor (m)
+
+
+@dataclass
+class RandomCorridorConfig:
+    """The distribution of ``random`` corridors (SPEC §2, §8), drawn per sub-env at each reset.
+
+    A corridor of length ``length`` runs along +y (straight lead-in and lead-out of
+    ``RANDOM_LEAD``) with a centreline bent by two sine modes of amplitude up to ``bend`` times
+    its length. Its free width is an "open" profile, linear between two control values drawn
+    in ``open_width`` (the upper end raised to the team's nominal width + ``open_margin``, so
+    that some corridors are wider than the formation), cut by ``narrow_parts`` narrow parts,
+    each ``narrow_length`` long at a width drawn in ``narrow_width``. A part has abrupt ends
+    (a step, one vertex spacing long) with probability ``step_fraction``, else linear ramps of
+    ``ramp_length``. Parts may overlap (a longer narrow stretch). Where a bend is tight, the
+    width is capped at 1.8 × the local radius of curvature, so that walls never fold.
+    ``difficulty`` in [0, 1] moves every narrow part's width from the open width (0) to its
+    drawn value (1): a curriculum knob.
+    """
+
+    length: tuple[float, float] = (2.5, 5.0)
+    narrow_parts: tuple[int, int] = (1, 3)
+    narrow_width: tuple[float, float] = (0.7, 1.3)
+    narrow_length: tuple[float, float] = (0.3, 1.5)
+    open_width: tuple[float, float] = (1.2, 2.6)
+    open_margin: float = 0.3
+    ramp_length: tuple[float, float] = (0.2, 1.0)
+    step_fraction: float = 0.5
+    bend: float = 0.11
+    vertices: int = 25
+    difficulty: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "length",
+            "narrow_parts",
+            "narrow_width",
+            "narrow_length",
+            "open_width",
+            "ramp_length",
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, list | tuple) or len(value) != 2:
+                raise ValueError(f"{name} must be a [low, high] pair, got {value!r}")
+            lo, hi = value
+            if not (math.isfinite(lo) and math.isfinite(hi)) or not 0 < lo <= hi:
+                raise ValueError(f"{name} must satisfy 0 < low <= high, got {list(value)}")
+            setattr(self, name, (lo, hi))
+        lo, hi = self.narrow_parts
+        if int(lo) != lo or int(hi) != hi:
+            raise ValueError(f"narrow_parts must be integers, got {list(self.narrow_parts)}")
+        self.narrow_parts = (int(lo), int(hi))
+        if self.narrow_width[1] > self.open_width[1]:
+            raise ValueError(
+                f"narrow_width {list(self.narrow_width)} reaches above open_width "
+                f"{list(self.open_width)}: narrow parts must not be wider than the open corridor"
+            )
+        if self.length[0] <= 2 * RANDOM_LEAD + 0.5:
+            raise ValueError(
+                f"length must start above {2 * RANDOM_LEAD + 0.5} m, got {self.length}"
+            )
+        for name in ("step_fraction", "difficulty"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+        if not (math.isfinite(self.open_margin) and self.open_margin >= 0):
+            raise ValueError(f"open_margin must be >= 0, got {self.open_margin!r}")
+        if not (0 <= self.bend <= 0.2):
+            raise ValueError(
+                f"bend must be in [0, 0.2] (a fraction of the length), got {self.bend}"
+            )
+        if not isinstance(self.vertices, int) or self.vertices < 8:
+            raise ValueError(f"vertices must be an integer >= 8, got {self.vertices!r}")
 
 
 @dataclass
@@ -67,7 +134,7 @@ def _expand(c: Tensor, w: Tensor, after: float, n: int, device) -> tuple[Tensor,
     )
 
 
-def narrowing(n: int, generator: torch.Generator | None, device, formation: str | None = None):
+def narrowing(n: int, generator: torch.Generator | None, device, formation: str | None = None, **_):
     """The authors' staircase (SPEC §2): the circle experiment's widths for ``circle``."""
     if formation == "circle":
         c, w = staircase(NARROWING_CIRCLE_BREAKS, NARROWING_CIRCLE_WIDTHS)
@@ -76,43 +143,92 @@ def narrowing(n: int, generator: torch.Generator | None, device, formation: str 
     return _expand(c, w, REF_GOAL_Y - float(c[-1, 1]), n, device)
 
 
-def bridge(n: int, generator: torch.Generator | None, device, formation: str | None = None):
+def bridge(n: int, generator: torch.Generator | None, device, formation: str | None = None, **_):
     """Open space, one long narrow straight section, open space (paper Fig. 1)."""
     c = torch.tensor([[0.0, -BRIDGE_LENGTH / 2], [0.0, BRIDGE_LENGTH / 2]])
     return _expand(c, torch.full((2,), BRIDGE_WIDTH), 1.0, n, device)
 
 
-def curved(n: int, generator: torch.Generator | None, device, formation: str | None = None):
+def curved(n: int, generator: torch.Generator | None, device, formation: str | None = None, **_):
     """An S-shaped centreline with two narrow parts (paper Fig. 6)."""
     c, w = s_curve(-2.0, 2.0, CURVED_BEND, CURVED_WIDTHS)
     return _expand(c, w, 1.0, n, device)
 
 
 def random_corridor(
-    n: int, generator: torch.Generator | None, device, formation: str | None = None
+    n: int,
+    generator: torch.Generator | None,
+    device,
+    formation: str | None = None,
+    params: RandomCorridorConfig | None = None,
+    team: TeamExtent | None = None,
 ):
-    """``n`` corridors drawn from ``generator``: length, two bend amplitudes and four width
-    control points (one of them narrow), all vectorised."""
+    """``n`` corridors drawn from ``generator`` by the distribution ``params``
+    (:class:`RandomCorridorConfig`), all vectorised. ``team`` raises the upper open width to
+    the team's nominal width + ``params.open_margin``."""
+    params = RandomCorridorConfig() if params is None else params
 
     def u(lo: float, hi: float, *shape: int) -> Tensor:
         return lo + (hi - lo) * torch.rand(*shape, generator=generator, device=device)
 
-    t = torch.linspace(0.0, 1.0, RANDOM_VERTICES - 2, device=device)
-    length = u(*RANDOM_LENGTH, n, 1)
-    bend_s = u(-RANDOM_BEND, RANDOM_BEND, n, 1) * length
-    bend_c = u(-RANDOM_BEND, RANDOM_BEND, n, 1) * length
+    K = params.vertices
+    t = torch.linspace(0.0, 1.0, K - 2, device=device)
+    length = u(*params.length, n, 1)
+    span = length - 2 * RANDOM_LEAD
+    bend_s = u(-params.bend, params.bend, n, 1) * length
+    bend_c = u(-params.bend, params.bend, n, 1) * length
     s = torch.sin(math.pi * t)
     x = bend_s * torch.sin(2 * math.pi * t) * s + bend_c * s * s
-    y = (length - 2 * RANDOM_LEAD) * (t - 0.5)
-    ctrl = u(*RANDOM_WIDTH, n, 4)
-    narrow = torch.randint(1, 3, (n, 1), generator=generator, device=device)
-    ctrl.scatter_(1, narrow, u(RANDOM_WIDTH[0], RANDOM_WIDTH[0] + 0.3, n, 1))
-    w = _interpolate_controls(ctrl, t)
+    y = span * (t - 0.5)
+    along = span * t  # arc length along the (mildly bent) centreline, approximately
+
+    open_hi = params.open_width[1]
+    if team is not None:
+        open_hi = max(open_hi, 2 * team.half_width + params.open_margin)
+    open_ctrl = u(params.open_width[0], open_hi, n, 2)
+    width = open_ctrl[:, :1] + (open_ctrl[:, 1:] - open_ctrl[:, :1]) * t  # [n, K - 2]
+    parts_hi = params.narrow_parts[1]
+    count = torch.randint(
+        params.narrow_parts[0], parts_hi + 1, (n, 1), generator=generator, device=device
+    )
+    active = torch.arange(parts_hi, device=device) < count  # [n, P]
+    half = 0.5 * u(*params.narrow_length, n, parts_hi)
+    centre = u(0.1, 0.9, n, parts_hi) * span
+    narrow = u(*params.narrow_width, n, parts_hi)
+    step = torch.rand(n, parts_hi, generator=generator, device=device) < params.step_fraction
+    ramp = u(*params.ramp_length, n, parts_hi)
+    # Each part: its width within |s - c| <= half, rising linearly to the open width over ramp
+    # (at once, for a step).
+    outside = ((along[:, None, :] - centre[..., None]).abs() - half[..., None]).clamp_min(0)
+    rise = torch.where(
+        step[..., None], (outside > 0).float(), (outside / ramp[..., None]).clamp(max=1.0)
+    )  # [n, P, K - 2]
+    target = width[:, None, :] + params.difficulty * (narrow[..., None] - width[:, None, :])
+    part = target + rise * (width[:, None, :] - target)
+    part = torch.where(active[..., None], part, width[:, None, :])
+    w = torch.minimum(width, part.amin(1))
+
     ends = torch.zeros(n, 1, device=device)
     x = torch.cat([ends, x, ends], 1)
     y = torch.cat([-0.5 * length, y, 0.5 * length], 1)
     w = torch.cat([w[:, :1], w, w[:, -1:]], 1)
-    return torch.stack([x, y], -1), w, torch.full((n,), 1.0, device=device)
+    centreline = torch.stack([x, y], -1)
+    return centreline, _cap_to_curvature(centreline, w), torch.full((n,), 1.0, device=device)
+
+
+def _cap_to_curvature(centreline: Tensor, widths: Tensor, factor: float = 1.8) -> Tensor:
+    """``widths`` capped at ``factor`` × the local radius of curvature of ``centreline``
+    (turning angle over the mean length of the two segments at each vertex), at each vertex
+    and its neighbours, so that the inner wall of a bend never folds over itself."""
+    d = centreline[:, 1:] - centreline[:, :-1]
+    seg = d.norm(dim=-1).clamp_min(1e-9)
+    heading = torch.atan2(d[..., 0], d[..., 1])
+    turn = (heading[:, 1:] - heading[:, :-1]).abs()
+    radius = 0.5 * (seg[:, 1:] + seg[:, :-1]) / turn.clamp_min(1e-9)  # [B, K - 2]
+    cap = torch.full_like(widths, math.inf)
+    cap[:, 1:-1] = radius * factor
+    cap = torch.minimum(cap, torch.minimum(cap.roll(1, 1), cap.roll(-1, 1)))
+    return torch.minimum(widths, cap)
 
 
 CORRIDORS: dict[str, Callable[..., tuple[Tensor, Tensor, Tensor]]] = {
@@ -153,12 +269,16 @@ def build(
     generator: torch.Generator | None,
     device,
     formation: str | None = None,
+    params: RandomCorridorConfig | None = None,
 ) -> tuple[Corridor, Tensor, Tensor]:
-    """``n`` corridors of preset ``name`` with their start and goal centres ``[n, 2]``."""
+    """``n`` corridors of preset ``name`` with their start and goal centres ``[n, 2]``;
+    ``params`` is the distribution of ``random`` (ignored by the fixed presets)."""
     if name not in CORRIDORS:
         raise ValueError(
             f"unknown corridor {name!r}; choose one of {sorted(CORRIDORS)} or pass a Corridor"
         )
-    c, w, after = CORRIDORS[name](n, generator, device, formation=formation)
+    c, w, after = CORRIDORS[name](
+        n, generator, device, formation=formation, params=params, team=team
+    )
     world, start, goal = layout(c, w, after, team)
     return Corridor.from_centreline(c, w, world), start, goal

@@ -163,6 +163,9 @@ class CorridorFormationSim:
             :class:`~envs.corridor.Corridor` with batch 1 or ``num_envs``.
         device: torch device of every tensor.
         seed: seed of the sim's generator (start jitter, random corridors).
+        corridor_params: the distribution of ``corridor="random"``: a
+            :class:`~envs.presets.RandomCorridorConfig` or a dict of its fields (default: its
+            defaults). Its ``difficulty`` may be changed between resets (a curriculum).
         **options: fields of :class:`ScenarioConfig`; ``reward`` takes a dict of
             :class:`RewardConfig` fields. Unknown options raise ``ValueError``.
 
@@ -178,6 +181,7 @@ class CorridorFormationSim:
         corridor: str | Corridor = "narrowing",
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        corridor_params: presets.RandomCorridorConfig | dict | None = None,
         **options,
     ) -> None:
         if not isinstance(num_envs, int) or num_envs < 1:
@@ -194,6 +198,16 @@ class CorridorFormationSim:
         self.desired = torch.cdist(self.offsets, self.offsets)  # d_ij [n, n]
         self.team = presets.TeamExtent.of(self.offsets.cpu(), self.cfg.radius)
         self.corridor_name = corridor if isinstance(corridor, str) else None
+        if isinstance(corridor_params, dict):
+            corridor_params = presets.RandomCorridorConfig(**corridor_params)
+        if corridor_params is not None and self.corridor_name != "random":
+            raise ValueError(
+                f"corridor_params is the distribution of corridor='random'; got corridor "
+                f"{self.corridor_name or 'a Corridor'!r}"
+            )
+        if corridor_params is None and self.corridor_name == "random":
+            corridor_params = presets.RandomCorridorConfig()
+        self.corridor_params = corridor_params
         self._init_corridors(corridor)
         self._alloc()
         self.reset()
@@ -211,7 +225,13 @@ class CorridorFormationSim:
         B, r = self.num_envs, self.cfg.radius
         if isinstance(corridor, str):
             self.corridor, start, goal = presets.build(
-                corridor, B, self.team, self.generator, self.device, self.formation_name
+                corridor,
+                B,
+                self.team,
+                self.generator,
+                self.device,
+                self.formation_name,
+                self.corridor_params,
             )
         elif isinstance(corridor, Corridor):
             if corridor.batch_size not in (1, B):
@@ -493,7 +513,13 @@ class CorridorFormationSim:
         m = idx.numel()
         if self.corridor_name in presets.REDRAWN_AT_RESET:
             fresh, start, goal = presets.build(
-                self.corridor_name, m, self.team, self.generator, self.device, self.formation_name
+                self.corridor_name,
+                m,
+                self.team,
+                self.generator,
+                self.device,
+                self.formation_name,
+                self.corridor_params,
             )
             for name in ("centreline", "widths", "world", "walls"):
                 getattr(self.corridor, name)[idx] = getattr(fresh, name)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 import torch
@@ -21,7 +22,7 @@ from afor_trl.config import (
     validate,
 )
 from afor_trl.modules import AGGREGATIONS
-from envs import CORRIDORS, FORMATIONS, RewardConfig
+from envs import CORRIDORS, FORMATIONS, RandomCorridorConfig, RewardConfig
 from envs.scenario import FEATURE_SETS, ScenarioConfig
 
 
@@ -87,11 +88,13 @@ def test_model_aggregation_can_be_overridden_apart_from_the_algo():
 
 
 def test_every_preset_has_a_group_option_and_back():
-    assert group_options("formation") == set(FORMATIONS)
+    assert group_options("formation") == set(FORMATIONS) | {"all"}  # all: one policy for all
     assert group_options("corridor") == set(CORRIDORS)
-    assert {validate(compose_config([f"algo={a}"])).algo.aggregation for a in ["afor", "dgnn"]} == (
-        set(AGGREGATIONS)
-    )
+    methods = {validate(compose_config([f"algo={a}"])).algo.aggregation for a in ["afor", "dgnn"]}
+    assert methods == {"afor", "dgnn"} and methods <= set(AGGREGATIONS)
+    for aggregation in AGGREGATIONS:  # the variants of eq. (1) are model options
+        config = validate(compose_config([f"model.aggregation={aggregation}"]))
+        assert config.model.aggregation == aggregation
     for formation in FORMATIONS:
         assert validate(compose_config([f"formation={formation}"])).formation.name == formation
     for corridor in CORRIDORS:
@@ -156,7 +159,7 @@ def test_cuda_without_cuda_fails_with_a_clear_message():
         (["train.lr=abc"], ConfigCompositionException, ["train.lr=abc"]),
         (["logger=foo"], ConfigCompositionException, ["logger=foo"]),
         (["train.schedule=step"], ConfigCompositionException, ["train.schedule=step"]),
-        (["n_robots=five"], ConfigCompositionException, ["n_robots=five"]),
+        (["seed=five"], ConfigCompositionException, ["seed=five"]),
     ],
 )
 def test_unknown_keys_and_wrong_types_fail_while_composing(overrides, exception, names):
@@ -197,3 +200,54 @@ def test_a_stored_config_takes_overrides_and_is_validated_again():
         validate(config_with_overrides(stored, ["train.lr=-1"]))
     with pytest.raises(ConfigError, match="no_such_key"):
         config_with_overrides(stored, ["train.no_such_key=1"])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["n_robots=five"], "n_robots must be integers"),
+        (["n_robots=[3,1]"], "n_robots must be integers"),
+        (["n_robots=[3,3]"], "distinct"),
+        (["formation.name=[wedge,hexagon]"], "hexagon"),
+        (["threads=0"], "threads must be >= 1"),
+        (["seed=1000000"], "seed must be in"),
+        (["corridor=random", "corridor.narrow_width=[1.0,0.5]"], "narrow_width"),
+        (["corridor=random", "corridor.narrow_width=[0.7,3.0]"], "open_width"),
+        (["corridor=random", "corridor.difficulty=1.5"], "difficulty"),
+        (["corridor=random", "corridor.narrow_parts=[0,2]"], "narrow_parts"),
+        (["corridor=random", "corridor.bend=0.5"], "bend"),
+        (["corridor.length=[3,4]"], "distribution of corridor=random"),
+        (
+            ["n_robots=[3,5,7,9]", "train.num_envs=30"],
+            "multiple of the number of formation × team-size tasks (4)",
+        ),
+        (["train.test_team_sizes=[1]"], "test_team_sizes"),
+        (["train.test_episodes=-1"], "test_episodes"),
+    ],
+)
+def test_distribution_sizes_and_threads_are_validated_naming_the_key(overrides, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate(compose_config(overrides))
+
+
+def test_team_sizes_and_formations_make_the_tasks_of_a_run():
+    config = validate(compose_config(["n_robots=[3,5,7,9]", "corridor=random"]))
+    assert config.team_sizes == (3, 5, 7, 9)
+    assert config.tasks == (("wedge", 3), ("wedge", 5), ("wedge", 7), ("wedge", 9))
+    config = validate(compose_config(["formation=all", "n_robots=[3,9]"]))
+    assert config.formation.names == ("circle", "wedge", "line")
+    assert len(config.tasks) == 6 and ("line", 9) in config.tasks
+    single = validate(compose_config())
+    assert single.tasks == (("wedge", 5),) and single.threads == 1
+    # The distribution comes from conf/corridor/random.yaml and reaches the simulator's type.
+    params = validate(compose_config(["corridor=random", "corridor.bend=0.05"])).corridor.params()
+    assert isinstance(params, RandomCorridorConfig) and params.bend == 0.05
+    assert params.narrow_parts == (1, 3)
+    assert validate(compose_config()).corridor.params() is None
+
+
+def test_list_keys_make_readable_run_directory_names():
+    from afor_trl.config import _join
+
+    assert _join([3, 5, 7]) == "3-5-7" and _join("wedge") == "wedge"
+    assert "${afor_join:${n_robots}}" in (config_dir() / "config.yaml").read_text()

@@ -362,7 +362,10 @@ def test_random_corridors_differ_between_sub_envs_and_enter_along_y() -> None:
     tang = corr.segment_tangents()
     close(tang[:, 0], [[0.0, 1.0]] * 4)
     close(tang[:, -1], [[0.0, 1.0]] * 4)
-    assert (corr.widths >= 0.8 - 1e-6).all() and (corr.widths <= 2.0 + 1e-6).all()
+    # The default distribution: narrow parts 0.7-1.3 m, open 1.2-2.6 m (a 4-robot wedge is
+    # narrower than 2.6 m - margin), nothing narrower than a narrow part but at tight bends.
+    assert (corr.widths >= 0.5).all() and (corr.widths <= 2.6 + 1e-6).all()
+    assert (corr.min_width() <= 1.3 + 1e-6).all()
 
 
 def test_random_corridor_redrawn_only_for_the_reset_sub_envs() -> None:

@@ -168,6 +168,16 @@ def reference_message_passing(
         neighbours = [
             j for j in range(n) if j != i and (positions[i] - positions[j]).norm() <= mp.comm_radius
         ]
+        if mp.aggregation in ("afor_split", "afor_mean"):
+            # [W_s W_n] applied to [z_i, m_i]: the self and neighbour halves of one weight.
+            half = z.shape[1]
+            w_self, w_nbr = mp.weight.weight[:, :half], mp.weight.weight[:, half:]
+            m = sum((z[j] - z[i] for j in neighbours), torch.zeros(half))
+            mean = mp.aggregation == "afor_mean" or mp.normalize_by_degree
+            if mean and neighbours:
+                m = m / len(neighbours)
+            rows.append(w_self @ z[i] + w_nbr @ m)
+            continue
         message = mp.weight if mp.aggregation == "afor" else mp.message
         total = sum((message(z[j] - z[i]) for j in neighbours), torch.zeros(mp.weight.out_features))
         if mp.normalize_by_degree and neighbours:
@@ -638,3 +648,28 @@ def test_docstring_examples_run():
     result = doctest.testmod(afor_trl.modules)
     assert result.attempted > 0
     assert result.failed == 0
+
+
+@pytest.mark.parametrize("aggregation", ["afor_split", "afor_mean"])
+def test_split_forms_keep_a_robots_own_weight_whatever_its_degree(aggregation):
+    """Eq. (1) read literally gives z_i the weight (1 − deg_i) W; the split forms give it W_s
+    at any degree: a team whose robots all hold the same z has h_i = W_s z_i for n = 2 or 9,
+    connected or not. With different neighbours, the mean form's h_i does not grow with n."""
+    torch.manual_seed(0)
+    mp = AFORMessagePassing(6, comm_radius=10.0, aggregation=aggregation)
+    w_self = mp.weight.weight[:, :6]
+    for n in (2, 5, 9):
+        z = torch.randn(1, 1, 6).expand(1, n, 6)
+        h = mp(z, torch.randn(1, n, 2))
+        torch.testing.assert_close(h, (z @ w_self.T), atol=1e-5, rtol=0)
+    literal = AFORMessagePassing(6, comm_radius=10.0, aggregation="afor")
+    z = torch.randn(1, 1, 6).expand(1, 9, 6)
+    torch.testing.assert_close(  # (1 − 8) W z + 8 W z = W z: the literal form agrees here ...
+        literal(z, torch.randn(1, 9, 2)), z @ literal.weight.weight.T, atol=1e-4, rtol=0
+    )
+    if aggregation == "afor_mean":  # ... but only the mean keeps the scale as the team grows
+        z3, z9 = torch.randn(1, 3, 6), None
+        z9 = torch.cat([z3[:, :1], z3[:, 1:].repeat(1, 4, 1)], 1)  # same neighbours, 4 times
+        h3 = mp(z3, torch.zeros(1, 3, 2))[:, 0]
+        h9 = mp(z9, torch.zeros(1, 9, 2))[:, 0]
+        torch.testing.assert_close(h3, h9, atol=1e-5, rtol=0)

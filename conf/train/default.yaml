@@ -23,10 +23,17 @@ max_grad_norm: 1.0
 target_kl: null  # stop an iteration's epochs once a minibatch's approximate KL > 1.5 × this
 # Iterations between evaluations (0: only after the last one). The deterministic policy's SR
 # swings between evaluations, so frequent ones are what best_checkpoint.pt selects from
-# (results/train_tuning.md); 100 episodes take about 3 s on one CPU thread.
+# (results/train_tuning.md); 100 episodes take about 3 s on one CPU thread. They are the
+# validation split (afor_trl.evaluation): seeds disjoint from training, shared among the tasks
+# of a run over several formations or team sizes (rounded up to whole episodes per task).
 eval_every: 10
 eval_episodes: 100
 checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C
 # Start the training sub-envs at random points of an episode (their first episodes are truncated
 # early), so that each batch mixes early and late phases instead of all sub-envs in lockstep.
 stagger_episodes: true
+# At the end, best_checkpoint.pt on the test split: held-out random corridors, the presets the
+# run did not train on and a user corridor, at every formation and team size of the run plus
+# test_team_sizes (e.g. [3,5,7,9]); episodes per cell (0: no test). Written to test_metrics.*
+test_episodes: 100
+test_team_sizes: null

@@ -11,3 +11,4 @@ minibatch_size: 100
 eval_every: 1
 eval_episodes: 4
 checkpoint_every: 1
+test_episodes: 4

@@ -1,0 +1,248 @@
+"""Tests for what generalisation needs (SPEC §8): the random-corridor distribution, disjoint
+training / validation / test splits, runs over several team sizes and formations, the
+curriculum, the end-of-run test and the thread count."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+import afor_trl.train
+from afor_trl import evaluation
+from afor_trl.config import MAX_SEED, MAX_TASKS, compose_config, validate
+from afor_trl.evaluation import SPLITS, TASK_STRIDE, make_env, split_seed, user_corridor
+from afor_trl.train import make_tasks, train
+from envs import CorridorFormationSim, RandomCorridorConfig
+from envs.presets import _cap_to_curvature, random_corridor
+
+SMOKE = ["train=smoke", "env.max_steps=30"]
+SMALL_MODEL = ["model.encoder_cells=[16,16,16]", "model.latent_dim=16", "model.head_cells=16"]
+
+
+def draw(n: int = 256, seed: int = 0, **fields) -> tuple[torch.Tensor, torch.Tensor]:
+    params = RandomCorridorConfig(**fields)
+    g = torch.Generator().manual_seed(seed)
+    centreline, widths, _ = random_corridor(n, g, "cpu", params=params)
+    return centreline, widths
+
+
+# --- the distribution -------------------------------------------------------------------------
+
+
+def test_narrow_parts_lie_in_their_range_and_the_rest_is_open():
+    _, w = draw(narrow_width=(0.8, 1.0), open_width=(2.0, 2.0), bend=0.0, step_fraction=1.0)
+    # Steps only: every width is the open one or a narrow part's.
+    narrow = (w >= 0.8 - 1e-6) & (w <= 1.0 + 1e-6)
+    assert (narrow | (w - 2.0).abs().lt(1e-5)).all()
+    assert narrow.any(-1).all()  # at least one narrow part in every corridor
+    assert (w.min(-1).values <= 1.0 + 1e-6).all()
+
+
+def test_ramps_make_smooth_narrowings_and_steps_abrupt_ones():
+    _, smooth = draw(
+        narrow_width=(0.8, 1.0),
+        open_width=(2.0, 2.0),
+        bend=0.0,
+        step_fraction=0.0,
+        ramp_length=(1.0, 1.0),
+    )
+    between = (smooth > 1.0 + 1e-3) & (smooth < 2.0 - 1e-3)
+    assert between.any(-1).float().mean() > 0.9  # widths on the ramps
+
+
+def test_part_counts_follow_narrow_parts():
+    def parts(w: torch.Tensor) -> torch.Tensor:
+        narrow = w < 1.5
+        starts = narrow[:, 1:] & ~narrow[:, :-1]
+        return starts.sum(-1) + narrow[:, 0].long()
+
+    one = dict(narrow_width=(0.8, 1.0), open_width=(2.0, 2.0), bend=0.0, step_fraction=1.0)
+    assert (parts(draw(narrow_parts=(1, 1), **one)[1]) == 1).all()
+    counts = parts(draw(narrow_parts=(3, 3), narrow_length=(0.3, 0.3), **one)[1])
+    assert counts.max() == 3 and counts.min() >= 1  # parts may overlap and merge
+
+
+def test_difficulty_moves_narrow_parts_from_open_to_drawn():
+    common = dict(narrow_width=(0.8, 1.0), open_width=(2.0, 2.0), bend=0.0, step_fraction=1.0)
+    _, easy = draw(difficulty=0.0, **common)
+    _, half = draw(difficulty=0.5, **common)
+    _, hard = draw(difficulty=1.0, **common)
+    torch.testing.assert_close(easy, torch.full_like(easy, 2.0))
+    torch.testing.assert_close(half, 0.5 * (easy + hard))
+
+
+def test_open_width_reaches_past_a_wide_team_and_bends_cap_widths():
+    sim = CorridorFormationSim(64, 9, "line", "random", seed=0)  # 4.26 m wide
+    assert sim.corridor.widths.max() > 2.6 + 0.1
+    # A circle arc of radius 1 m: widths capped at 1.8 m; a straight line: untouched.
+    angle = torch.linspace(0, 1.0, 20)
+    arc = torch.stack([angle.cos(), angle.sin()], -1)[None]
+    capped = _cap_to_curvature(arc, torch.full((1, 20), 3.0))
+    assert capped[0, 2:-2].max() <= 1.8 + 1e-3 and capped[0, 2:-2].min() > 1.7
+    line = torch.stack([torch.zeros(20), torch.linspace(0, 2, 20)], -1)[None]
+    assert torch.equal(_cap_to_curvature(line, torch.full((1, 20), 3.0)), torch.full((1, 20), 3.0))
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"narrow_width": (1.2, 0.8)}, "0 < low <= high"),
+        ({"narrow_width": (0.8, 3.0)}, "open_width"),
+        ({"narrow_parts": (1.5, 2)}, "integers"),
+        ({"length": (0.6, 2.0)}, "length must start above"),
+        ({"step_fraction": 1.5}, "step_fraction"),
+        ({"difficulty": -0.1}, "difficulty"),
+        ({"bend": 0.3}, "bend"),
+        ({"vertices": 4}, "vertices"),
+        ({"open_width": (float("nan"), 2.0)}, "open_width"),
+    ],
+)
+def test_bad_distributions_are_refused_naming_the_field(fields, message):
+    with pytest.raises(ValueError, match=message):
+        RandomCorridorConfig(**fields)
+
+
+def test_corridor_params_only_for_random():
+    with pytest.raises(ValueError, match="corridor_params"):
+        CorridorFormationSim(2, 3, "wedge", "narrowing", corridor_params={"bend": 0.0})
+    sim = CorridorFormationSim(2, 3, "wedge", "random", corridor_params={"bend": 0.0}, seed=0)
+    assert torch.equal(sim.corridor.centreline[..., 0], torch.zeros_like(sim.corridor.widths))
+
+
+# --- splits -----------------------------------------------------------------------------------
+
+
+def test_split_seeds_never_overlap():
+    seeds = {split: set() for split in SPLITS}
+    for seed in (0, 1, 2, 999, MAX_SEED - 1):
+        for task in (0, 1, 11, MAX_TASKS - 1):
+            for split in SPLITS:
+                seeds[split].add(split_seed(split, seed, task))
+    assert not seeds["train"] & seeds["validation"]
+    assert not seeds["train"] & seeds["test"]
+    assert not seeds["validation"] & seeds["test"]
+    # The blocks: [offset, offset + MAX_SEED) per task, TASK_STRIDE apart.
+    assert max(SPLITS.values()) + MAX_SEED <= TASK_STRIDE
+    assert split_seed("train", 7) == 7 and split_seed("validation", 7) == 1_000_010
+    with pytest.raises(ValueError, match="seed"):
+        split_seed("test", MAX_SEED)
+    with pytest.raises(ValueError, match="split"):
+        split_seed("holdout", 0)
+
+
+def test_training_validation_and_test_corridors_differ():
+    config = validate(compose_config(["corridor=random", "n_robots=[3,5]", *SMOKE]))
+    tasks = make_tasks(config)
+    test = make_env(config, 4, split_seed("test", config.seed, 0), n_robots=3)
+    train_walls = tasks[0].env.sim.corridor.walls
+    validation_walls = tasks[0].eval_env.sim.corridor.walls
+    for other in (validation_walls, test.sim.corridor.walls):
+        for a in train_walls:
+            for b in other:
+                assert not torch.allclose(a, b)
+    # The two tasks draw their own training corridors, at their own team sizes.
+    assert (tasks[0].n_robots, tasks[1].n_robots) == (3, 5)
+    assert not torch.allclose(tasks[0].env.sim.corridor.walls, tasks[1].env.sim.corridor.walls)
+
+
+def test_test_cells_hold_out_every_preset_not_trained_on():
+    config = validate(compose_config(["n_robots=[3,9]"]))  # trained on narrowing
+    cells = evaluation.test_cells(config)
+    corridors = {c for c, _, _ in cells}
+    assert corridors == {"random", "bridge", "curved", "user"}
+    assert {n for _, _, n in cells} == {3, 9}
+    config = validate(compose_config(["corridor=random", "formation=all"]))
+    cells = evaluation.test_cells(config, [3, 5, 7, 9])
+    assert {c for c, _, _ in cells} == {"random", "narrowing", "bridge", "curved", "user"}
+    assert len(cells) == 5 * 3 * 4
+
+
+@pytest.mark.parametrize(("formation", "n"), [("line", 9), ("circle", 9), ("wedge", 3)])
+def test_the_user_corridor_fits_every_team(formation, n):
+    sim = CorridorFormationSim(2, n, formation, user_corridor(), seed=0)
+    assert sim.corridor.min_width().min() == pytest.approx(0.9)
+
+
+# --- runs over several tasks --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def multi_run(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("multi")
+    overrides = [*SMOKE, *SMALL_MODEL, "n_robots=[3,5]", "formation.name=[wedge,line]"]
+    overrides += ["corridor=random", "train.total_frames=1200", "train.curriculum=success"]
+    overrides += ["train.curriculum_threshold=0", "train.curriculum_step=0.25", "threads=2"]
+    overrides += ["train.eval_every=2", "train.test_team_sizes=[7]"]
+    train(compose_config(overrides), run_dir)
+    return run_dir
+
+
+def test_a_run_over_sizes_and_formations_logs_every_task(multi_run):
+    with open(multi_run / "metrics.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert [int(r["frames"]) for r in rows] == [400, 800, 1200]
+    for task in ("wedge_n3", "wedge_n5", "line_n3", "line_n5"):
+        assert rows[1][f"eval/sr/{task}"] != "", task
+    for key in ("loss/objective", "loss/critic", "value/explained_variance", "train/reward"):
+        assert all(math.isfinite(float(r[key])) for r in rows), key
+    # The curriculum rose by one step per iteration (threshold 0) and is logged.
+    assert [float(r["train/difficulty"]) for r in rows] == [0.0, 0.25, 0.5]
+
+
+def test_a_run_over_tasks_checkpoints_each_and_tests_at_the_end(multi_run):
+    state = torch.load(multi_run / "checkpoint.pt", weights_only=True)
+    assert state["format_version"] == 3
+    assert len(state["simulator"]) == len(state["carrier"]) == 4
+    assert [s["robots"]["_p"].shape[1] for s in state["simulator"]] == [3, 5, 3, 5]
+    rows = json.loads((multi_run / "test_metrics.json").read_text())
+    cells = {(r["corridor"], r["formation"], r["n_robots"]) for r in rows}
+    assert ("narrowing", "line", 7) in cells and ("user", "wedge", 3) in cells
+    assert all(r["seed"] >= SPLITS["test"] for r in rows)
+    assert all(0 <= r["sr"] <= 1 for r in rows)
+    assert (multi_run / "test_metrics.md").read_text().startswith("# Test split")
+
+
+def test_the_run_sets_torchs_thread_count_and_restores_it(tmp_path, monkeypatch):
+    before, seen = torch.get_num_threads(), []
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(afor_trl.train, "_train", spy)
+    with pytest.raises(RuntimeError, match="stop"):
+        train(compose_config([*SMOKE, "threads=3"]), tmp_path)
+    assert seen == [3] and torch.get_num_threads() == before
+
+
+def test_resume_of_a_run_over_tasks_continues_it_exactly(tmp_path, monkeypatch):
+    overrides = [*SMOKE, *SMALL_MODEL, "n_robots=[3,5]", "corridor=random"]
+    overrides += ["train.total_frames=1200", "train.eval_every=0", "train.test_episodes=0"]
+    overrides += ["train.curriculum=success", "train.curriculum_threshold=0"]
+    overrides += ["train.checkpoint_every=2"]
+    # Keep a copy of the iteration-2 checkpoint, which the run overwrites at its end.
+    saved = tmp_path / "second.pt"
+    original = afor_trl.train.save_checkpoint
+
+    def keep_second(state, path):
+        original(state, path)
+        if state["iteration"] == 2 and Path(path).name == "checkpoint.pt":
+            original(state, saved)
+
+    monkeypatch.setattr(afor_trl.train, "save_checkpoint", keep_second)
+    train(compose_config(overrides), tmp_path / "straight")
+    monkeypatch.undo()
+    train(compose_config([*overrides, f"resume={saved}"]), tmp_path / "resumed")
+    straight = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    resumed = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)
+    assert resumed["iteration"] == straight["iteration"] == 3
+    for name, value in straight["actor"].items():
+        assert torch.equal(value, resumed["actor"][name]), name
+    for a, b in zip(straight["simulator"], resumed["simulator"], strict=True):
+        assert torch.equal(a["corridor"]["walls"], b["corridor"]["walls"])
+    assert [r["train/difficulty"] for r in resumed["history"]] == [0.0, 0.1, 0.2]
