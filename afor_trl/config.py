@@ -226,6 +226,8 @@ class EnvConfig:
     v_max: float = ScenarioConfig.v_max
     a_max: float = ScenarioConfig.a_max
     dt: float = ScenarioConfig.dt
+    waypoints: str = ScenarioConfig.waypoints
+    gate_margin: float = ScenarioConfig.gate_margin
 
     def __post_init__(self) -> None:
         # The simulator's own checks, without building a simulator.

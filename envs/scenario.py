@@ -114,6 +114,12 @@ class ScenarioConfig:
     features: tuple[str, ...] | str = "invariant"
     n_rays: int = 0
     ray_range: float = 2.0
+    # What a robot heads for (progress reward, waypoint_direction): "point", the waypoint on
+    # the centreline (SPEC §4), or "gate", the nearest point of the waypoint's cross-section,
+    # kept radius + gate_margin inside the free width, so that a team can cross side by side
+    # instead of converging on the centreline (README: "What this implementation fixes").
+    waypoints: str = "point"
+    gate_margin: float = 0.1
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
@@ -127,6 +133,10 @@ class ScenarioConfig:
             raise ValueError(f"max_steps must be a positive integer, got {self.max_steps!r}")
         if self.start_jitter < 0:
             raise ValueError(f"start_jitter must be >= 0, got {self.start_jitter!r}")
+        if self.waypoints not in ("point", "gate"):
+            raise ValueError(f"waypoints must be 'point' or 'gate', got {self.waypoints!r}")
+        if not (isinstance(self.gate_margin, int | float) and self.gate_margin >= 0):
+            raise ValueError(f"gate_margin must be a number >= 0, got {self.gate_margin!r}")
         if not isinstance(self.n_rays, int) or self.n_rays < 0:
             raise ValueError(f"n_rays must be an integer >= 0, got {self.n_rays!r}")
         if isinstance(self.features, str):
@@ -323,6 +333,17 @@ class CorridorFormationSim:
         self._wp[:, :, idx] = pts.permute(2, 1, 0)
         self._wd[:, :, idx] = tang.permute(2, 1, 0)
         self._wnext[:, idx] = nxt.t()
+        self._set_gates(idx)
+
+    def _set_gates(self, idx: Tensor) -> None:
+        """Half-spans ``[K, B]`` of the waypoint gates of sub-envs ``idx``: half the free width
+        at the waypoint (the narrower side of a step) less radius and ``gate_margin``."""
+        w = self.corridor.widths[idx]
+        w = torch.minimum(w, torch.cat([w[:, 1:], w[:, -1:]], 1))
+        half = (0.5 * w - self.cfg.radius - self.cfg.gate_margin).clamp_min(0.0)
+        if not hasattr(self, "_wh"):
+            self._wh = torch.zeros(w.shape[1], self.num_envs, device=self.device)
+        self._wh[:, idx] = half.t()
 
     def _alloc(self) -> None:
         # Internal layout: sub-envs innermost ([2, n, B] for vectors, [n, B] for scalars), so
@@ -491,6 +512,7 @@ class CorridorFormationSim:
         for k in self._CORRIDOR_STATE:
             setattr(self.corridor, k, state["corridor"][k].to(self.device).clone())
         self._walls = WallTable(self.corridor.walls, self.n, self._ray_dirs)
+        self._set_gates(torch.arange(self.num_envs, device=self.device))
         self._cache = {}
 
     # ---------------------------------------------------------------------------------------
@@ -648,10 +670,21 @@ class CorridorFormationSim:
         return wd
 
     def _target(self) -> Tensor:
-        """``[2, n, B]`` each robot's current waypoint (its goal past the exit)."""
+        """``[2, n, B]`` the point each robot heads for: its current waypoint, or with
+        ``waypoints="gate"`` the nearest point of that waypoint's gate; its goal past the
+        exit."""
         K = self._wp.shape[1]
-        k = self._waypoint.clamp(max=K - 1).expand(2, -1, -1)
-        return torch.where(self._waypoint >= K, self._g, self._wp.gather(1, k))
+        k = self._waypoint.clamp(max=K - 1)
+        kk = k.expand(2, -1, -1)
+        target = self._wp.gather(1, kk)
+        if self.cfg.waypoints == "gate":
+            tangent = self._wd.gather(1, kk)
+            normal = torch.stack([tangent[1], tangent[0].neg()])  # to the right of travel
+            half = self._wh.gather(0, k)
+            lateral = _dot(self._p - target, normal)
+            lateral = torch.maximum(torch.minimum(lateral, half), half.neg())
+            target = target + lateral * normal
+        return torch.where(self._waypoint >= K, self._g, target)
 
     def target(self) -> Tensor:
         """``[B, n, 2]`` each robot's current waypoint (its goal past the exit)."""

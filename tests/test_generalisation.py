@@ -246,3 +246,36 @@ def test_resume_of_a_run_over_tasks_continues_it_exactly(tmp_path, monkeypatch):
     for a, b in zip(straight["simulator"], resumed["simulator"], strict=True):
         assert torch.equal(a["corridor"]["walls"], b["corridor"]["walls"])
     assert [r["train/difficulty"] for r in resumed["history"]] == [0.0, 0.1, 0.2]
+
+
+# --- gate waypoints ---------------------------------------------------------------------------
+
+
+def test_gate_targets_spread_a_team_across_the_corridor():
+    point = CorridorFormationSim(2, 5, "line", "narrowing", seed=0)
+    gate = CorridorFormationSim(2, 5, "line", "narrowing", seed=0, waypoints="gate")
+    # Points: every robot heads for the entry's centre; gates: each for the nearest point of
+    # the entry's cross-section (2.4 m wide, kept radius + 0.1 m inside each wall).
+    torch.testing.assert_close(point.target()[0], torch.tensor([[0.0, -1.5]]).expand(5, 2))
+    target = gate.target()[0]
+    assert torch.allclose(target[:, 1], torch.full((5,), -1.5))
+    half = 1.2 - 0.13 - 0.1
+    expected_x = gate.pos[0, :, 0].clamp(-half, half)
+    torch.testing.assert_close(target[:, 0], expected_x)
+    # Inside the span a robot heads straight along the corridor.
+    direction = gate.observation()[0, 2, 7:9]  # waypoint_direction of the middle robot
+    torch.testing.assert_close(direction, torch.tensor([0.0, 1.0]), atol=1e-3, rtol=0)
+
+
+def test_gates_follow_redrawn_corridors_and_checkpoints():
+    sim = CorridorFormationSim(3, 4, "wedge", "random", seed=1, waypoints="gate")
+    sim.reset(torch.tensor([True, False, True]))
+    w = sim.corridor.widths
+    w = torch.minimum(w, torch.cat([w[:, 1:], w[:, -1:]], 1))
+    torch.testing.assert_close(sim._wh, (0.5 * w - 0.23).clamp_min(0).t())
+    other = CorridorFormationSim(3, 4, "wedge", "random", seed=9, waypoints="gate")
+    other.load_state_dict(sim.state_dict())
+    torch.testing.assert_close(other._wh, sim._wh)
+    torch.testing.assert_close(other.target(), sim.target())
+    with pytest.raises(ValueError, match="waypoints"):
+        CorridorFormationSim(2, 3, waypoints="centre")
