@@ -277,8 +277,10 @@ class TrainConfig:
     test_episodes: int = 100
     test_team_sizes: list[int] | None = None
     # Curriculum over corridor=random's `difficulty` (the narrow parts' depth): it starts at
-    # curriculum_start and rises by curriculum_step (up to corridor.difficulty) after each
-    # iteration whose training episodes reach a robot SR >= curriculum_threshold. Off: null.
+    # curriculum_start and rises by curriculum_step (up to corridor.difficulty) after an
+    # iteration whose training episodes reach a robot SR >= curriculum_threshold, once the
+    # level has lasted an episode's worth of iterations (max_steps · num_envs / frames_per_batch,
+    # rounded up). Off: null.
     curriculum: Curriculum | None = None
     curriculum_start: float = 0.0
     curriculum_step: float = 0.1

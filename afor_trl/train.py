@@ -465,6 +465,7 @@ def _train(
         if checkpoint is not None:
             difficulty = checkpoint.get("difficulty", difficulty)
         set_difficulty(tasks, difficulty)
+        cooldown = math.ceil(config.env.max_steps * tc.num_envs / tc.frames_per_batch)
 
     row = run_log.history[-1] if run_log.history else {}  # a finished run resumed: its last row
     progress = tqdm(total=tc.iterations * tc.frames_per_batch, initial=frames, unit="frame")
@@ -543,7 +544,15 @@ def _train(
             }
             if difficulty is not None:
                 row["train/difficulty"] = difficulty  # what this iteration's resets drew with
-                if robot_success.numel() and row["train/sr"] >= tc.curriculum_threshold:
+                # A raise waits until the episodes begun before the last one have ended (their
+                # success is of the old difficulty): a whole episode's worth of iterations.
+                waited = (
+                    all(
+                        r.get("train/difficulty") == difficulty for r in run_log.history[-cooldown:]
+                    )
+                    and len(run_log.history) >= cooldown
+                )
+                if waited and robot_success.numel() and row["train/sr"] >= tc.curriculum_threshold:
                     difficulty = min(top, round(difficulty + tc.curriculum_step, 6))
                     set_difficulty(tasks, difficulty)
             is_best = False

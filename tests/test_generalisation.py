@@ -190,8 +190,9 @@ def test_a_run_over_sizes_and_formations_logs_every_task(multi_run):
         assert rows[1][f"eval/sr/{task}"] != "", task
     for key in ("loss/objective", "loss/critic", "value/explained_variance", "train/reward"):
         assert all(math.isfinite(float(r[key])) for r in rows), key
-    # The curriculum rose by one step per iteration (threshold 0) and is logged.
-    assert [float(r["train/difficulty"]) for r in rows] == [0.0, 0.25, 0.5]
+    # The curriculum rose by a step after each iteration at a level that lasted an episode's
+    # worth of iterations (here one: 30 steps × 8 sub-envs / 400 frames), threshold 0.
+    assert [float(r["train/difficulty"]) for r in rows] == [0.0, 0.0, 0.25]
 
 
 def test_a_run_over_tasks_checkpoints_each_and_tests_at_the_end(multi_run):
@@ -245,7 +246,7 @@ def test_resume_of_a_run_over_tasks_continues_it_exactly(tmp_path, monkeypatch):
         assert torch.equal(value, resumed["actor"][name]), name
     for a, b in zip(straight["simulator"], resumed["simulator"], strict=True):
         assert torch.equal(a["corridor"]["walls"], b["corridor"]["walls"])
-    assert [r["train/difficulty"] for r in resumed["history"]] == [0.0, 0.1, 0.2]
+    assert [r["train/difficulty"] for r in resumed["history"]] == [0.0, 0.0, 0.1]
 
 
 # --- gate waypoints ---------------------------------------------------------------------------

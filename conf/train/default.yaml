@@ -37,3 +37,11 @@ stagger_episodes: true
 # test_team_sizes (e.g. [3,5,7,9]); episodes per cell (0: no test). Written to test_metrics.*
 test_episodes: 100
 test_team_sizes: null
+# Curriculum (corridor=random only): `success` starts the narrow parts at curriculum_start of
+# their drawn depth (corridor.difficulty) and deepens them by curriculum_step whenever the
+# training SR reaches curriculum_threshold at a level that has lasted a whole episode's worth of
+# iterations (so that the SR is of episodes drawn at that level). Logged as train/difficulty.
+curriculum: null
+curriculum_start: 0.0
+curriculum_step: 0.1
+curriculum_threshold: 0.7
