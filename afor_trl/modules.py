@@ -104,6 +104,13 @@ class AFORMessagePassing(nn.Module):
     bias-free linear map (the paper's "learnable weight matrix"); the message MLP has two linear
     layers with a ReLU between them.
 
+    Read literally, eq. (1) is ``W ((1 − deg_i) z_i + Σ_j z_j)``: a robot's own state weighs
+    ``1 − deg_i`` (0 with one neighbour, −3 in a connected five, −7 in a connected nine, and
+    it changes as the radius graph does). ``aggregation="afor_split"`` gives self and
+    neighbour terms weights of their own, ``h_i = W_s z_i + W_n Σ_j (z_j − z_i)``, and
+    ``"afor_mean"`` averages the neighbour term, ``h_i = W_s z_i + W_n mean_j (z_j − z_i)``,
+    whose scale is the same for any team size (``results/generalisation.md`` compares them).
+
     With ``normalize_by_degree=True`` the neighbour sum is divided by ``max(deg_i, 1)``, so the
     scale of ``h_i`` does not grow with the number of neighbours. The default (``False``) is the
     paper's plain sum.
