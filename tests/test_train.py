@@ -437,3 +437,32 @@ def test_loss_module_takes_networks_that_are_not_afor_ones():
     add_advantages(data, loss_module, 3)
     losses = loss_module(data.reshape(-1))
     assert torch.isfinite(losses["loss_objective"] + losses["loss_critic"])
+
+
+def test_cli_sweeps_over_team_size_lists_side_by_side_with_joblib(tmp_path):
+    """A local -m sweep runs its jobs side by side (Hydra's joblib launcher), one torch thread
+    each by default, and list values (a run over several team sizes) sweep like any other."""
+    sweep_dir = tmp_path / "sweep"
+    overrides = [*SMOKE, "env.max_steps=20", "train.total_frames=400", "train.test_episodes=0"]
+    done = subprocess.run(
+        cli(
+            "-m",
+            "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2",
+            *overrides,
+            "n_robots=[3,4],5",
+            f"hydra.sweep.dir={sweep_dir}",
+        ),
+        cwd=tmp_path,
+        env=cli_env(),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir())
+    assert len(jobs) == 2
+    sizes = sorted(str(OmegaConf.load(j / ".hydra" / "config.yaml").n_robots) for j in jobs)
+    assert sizes == ["5", "[3, 4]"]
+    for job in jobs:
+        assert [r["frames"] for r in read_metrics(job)] == ["400"]
