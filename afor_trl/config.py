@@ -280,7 +280,7 @@ class TrainConfig:
     # curriculum_start and rises by curriculum_step (up to corridor.difficulty) after an
     # iteration whose training episodes reach a robot SR >= curriculum_threshold, once the
     # level has lasted an episode's worth of iterations (max_steps · num_envs / frames_per_batch,
-    # rounded up). Off: null.
+    # rounded up). Off: null; a fixed preset has no difficulty, so it trains without one.
     curriculum: Curriculum | None = None
     curriculum_start: float = 0.0
     curriculum_step: float = 0.1
@@ -385,11 +385,6 @@ class Config:
                 f"{tasks} formation × team-size tasks; at most {MAX_TASKS} train together"
             )
         tc = self.train
-        if tc.curriculum is not None and self.corridor.name != "random":
-            raise ValueError(
-                f"train.curriculum={tc.curriculum.value} moves corridor=random's difficulty; "
-                f"this run trains on corridor={self.corridor.name}"
-            )
         for name in ("num_envs", "frames_per_batch"):
             if getattr(tc, name) % tasks:
                 raise ValueError(

@@ -459,7 +459,9 @@ def _train(
 
     # The curriculum's difficulty, as the last logged row left it (a resumed run goes on there).
     difficulty = None
-    if tc.curriculum is not None:
+    if tc.curriculum is not None and config.corridor.name != "random":
+        log.info("train.curriculum: corridor=%s is fixed, no curriculum", config.corridor.name)
+    elif tc.curriculum is not None:
         top = config.corridor.params().difficulty
         difficulty = min(top, tc.curriculum_start)
         if checkpoint is not None:

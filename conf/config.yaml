@@ -6,13 +6,15 @@
 defaults:
   - config_schema
   - formation: wedge
-  - corridor: narrowing
+  - corridor: random
   - algo: afor
   - model: gnn
   - train: default
   - _self_
 
-n_robots: 5
+# One policy for teams of 3 to 9 (a task per size, each an equal share of every batch); an int
+# trains one size, e.g. the authors' setup: corridor=narrowing n_robots=5.
+n_robots: [3, 5, 7, 9]
 seed: 0
 device: cpu  # or cuda, cuda:1; refused at start when CUDA is not available
 resume: null  # path of a checkpoint.pt: continues that run exactly (same overrides needed)
@@ -33,6 +35,10 @@ env:
     - slot_offset
     - rays
   n_rays: 8
+  # Each robot heads for the nearest point of its waypoint's cross-section ("gate"), not the
+  # centreline point ("point", SPEC §4): on bent corridors every vertex is a waypoint, and
+  # teams that all aimed at one point jammed (results/generalisation.md).
+  waypoints: gate
 
 hydra:
   run:

@@ -1,6 +1,8 @@
 # AFOR (SPEC §5): classic rewards + gap use + spring-damper R_adapt, AFOR message passing.
 name: afor
-aggregation: afor
+# Eq. (1) with its own self weight and the mean over neighbours: the literal form
+# (model.aggregation=afor) did not learn over team sizes 3-9 (results/generalisation.md).
+aggregation: afor_mean
 reward:
   gap: 2.0
   adapt_weight: 3.0

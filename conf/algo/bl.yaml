@@ -1,7 +1,9 @@
 # BL (SPEC §5): AFOR without the damper, alpha = 1 (spring only); the authors' wedge env.
 # Drop R_adapt entirely with algo.reward.adapt_weight=0.
 name: bl
-aggregation: afor
+# Eq. (1) with its own self weight and the mean over neighbours: the literal form
+# (model.aggregation=afor) did not learn over team sizes 3-9 (results/generalisation.md).
+aggregation: afor_mean
 reward:
   gap: 2.0
   adapt_weight: 3.0

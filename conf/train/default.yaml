@@ -3,11 +3,15 @@
 # minibatches per 6,000-frame batch take 1.15 s per iteration on one CPU thread (1.3 s when they
 # were chosen), against 6.8 s then with the settings of TorchRL's MAPPO recipe (10 epochs of
 # 400) and 128-wide modules.
-total_frames: 2_100_000  # about 8 minutes on one CPU thread, evaluations included
+# The generalising default (random corridors, n = 3, 5, 7, 9: four tasks of 30 sub-envs, 50 steps
+# each per batch) takes about 2.5 s per iteration on one CPU thread; 120 sub-envs and
+# 2,000-frame minibatches are 1.4x and 1.15x cheaper per iteration than 60 and 1,000 with four
+# tasks (the per-step and per-call overheads are per task).
+total_frames: 2_400_000  # about 17 minutes on one CPU thread, evaluations included
 frames_per_batch: 6_000
-num_envs: 60  # 100 steps per sub-env per batch
+num_envs: 120  # 50 steps per sub-env per batch
 epochs: 4
-minibatch_size: 1_000
+minibatch_size: 2_000
 lr: 5.0e-4
 schedule: linear  # linear | cosine | constant
 clip_epsilon: 0.2
@@ -26,7 +30,7 @@ target_kl: null  # stop an iteration's epochs once a minibatch's approximate KL 
 # (results/train_tuning.md); 100 episodes take about 3 s on one CPU thread. They are the
 # validation split (afor_trl.evaluation): seeds disjoint from training, shared among the tasks
 # of a run over several formations or team sizes (rounded up to whole episodes per task).
-eval_every: 10
+eval_every: 20
 eval_episodes: 100
 checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C
 # Start the training sub-envs at random points of an episode (their first episodes are truncated
@@ -41,7 +45,7 @@ test_team_sizes: null
 # their drawn depth (corridor.difficulty) and deepens them by curriculum_step whenever the
 # training SR reaches curriculum_threshold at a level that has lasted a whole episode's worth of
 # iterations (so that the SR is of episodes drawn at that level). Logged as train/difficulty.
-curriculum: null
+curriculum: success
 curriculum_start: 0.0
 curriculum_step: 0.1
-curriculum_threshold: 0.7
+curriculum_threshold: 0.6
