@@ -120,7 +120,7 @@ RANDOM_FIELDS = tuple(f.name for f in dataclasses.fields(RandomCorridorConfig))
 class CorridorConfig:
     """``corridor/``: a corridor preset (SPEC §2); for ``random``, the distribution it draws
     from (the fields of :class:`envs.RandomCorridorConfig`, set in ``corridor/random.yaml``;
-    null for the fixed presets, which refuse them)."""
+    null for the fixed presets, which ignore them)."""
 
     name: str = "narrowing"
     length: list[float] | None = None
@@ -138,12 +138,8 @@ class CorridorConfig:
     def __post_init__(self) -> None:
         if self.name not in CORRIDORS:
             raise ValueError(f"name must be one of {sorted(CORRIDORS)}, got {self.name!r}")
-        given = {k: getattr(self, k) for k in RANDOM_FIELDS if getattr(self, k) is not None}
-        if self.name != "random" and given:
-            raise ValueError(
-                f"{sorted(given)} set for corridor {self.name!r}: these keys are the "
-                "distribution of corridor=random, and a fixed preset has none"
-            )
+        # A fixed preset ignores them (a random run's stored config evaluated with
+        # corridor.name=curved keeps its distribution's keys).
         if self.name == "random":
             self.params()  # RandomCorridorConfig's own checks
 

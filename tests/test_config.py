@@ -30,15 +30,16 @@ def group_options(group: str) -> set[str]:
     return {p.stem for p in (config_dir() / group).glob("*.yaml")}
 
 
-def test_default_config_is_afor_wedge_of_five_in_the_narrowing():
+def test_default_config_is_afor_wedge_over_team_sizes_on_random_corridors():
     config = validate(compose_config())
     assert isinstance(config, Config)
     assert (config.formation.name, config.corridor.name, config.n_robots) == (
         "wedge",
-        "narrowing",
-        5,
+        "random",
+        [3, 5, 7, 9],
     )
-    assert config.algo.name == config.model.aggregation == "afor"
+    assert config.algo.name == "afor" and config.model.aggregation == "afor_mean"
+    assert config.env.waypoints == "gate" and config.train.curriculum is not None
     assert config.algo.reward == RewardConfig()  # AFOR's weights are the simulator's defaults
     assert config.train.schedule is Schedule.linear
     assert config.logger is LoggerKind.csv
@@ -61,8 +62,8 @@ def test_env_options_are_the_simulators():
 @pytest.mark.parametrize(
     ("algo", "aggregation", "gap", "spring", "damper"),
     [
-        ("afor", "afor", 2.0, 2.0, 1.0),  # the authors' spring 2, damper 1
-        ("bl", "afor", 2.0, 3.0, 0.0),  # alpha = 1: spring only
+        ("afor", "afor_mean", 2.0, 2.0, 1.0),  # the authors' spring 2, damper 1
+        ("bl", "afor_mean", 2.0, 3.0, 0.0),  # alpha = 1: spring only
         ("dgnn", "dgnn", 0.0, 0.0, 0.0),  # classic rewards only
     ],
 )
@@ -84,14 +85,14 @@ def test_methods_differ_only_in_reward_weights_and_aggregation(
 
 def test_model_aggregation_can_be_overridden_apart_from_the_algo():
     config = validate(compose_config(["algo=afor", "model.aggregation=dgnn"]))
-    assert (config.algo.aggregation, config.model.aggregation) == ("afor", "dgnn")
+    assert (config.algo.aggregation, config.model.aggregation) == ("afor_mean", "dgnn")
 
 
 def test_every_preset_has_a_group_option_and_back():
     assert group_options("formation") == set(FORMATIONS) | {"all"}  # all: one policy for all
     assert group_options("corridor") == set(CORRIDORS)
     methods = {validate(compose_config([f"algo={a}"])).algo.aggregation for a in ["afor", "dgnn"]}
-    assert methods == {"afor", "dgnn"} and methods <= set(AGGREGATIONS)
+    assert methods == {"afor_mean", "dgnn"} and methods <= set(AGGREGATIONS)
     for aggregation in AGGREGATIONS:  # the variants of eq. (1) are model options
         config = validate(compose_config([f"model.aggregation={aggregation}"]))
         assert config.model.aggregation == aggregation
@@ -216,7 +217,6 @@ def test_a_stored_config_takes_overrides_and_is_validated_again():
         (["corridor=random", "corridor.difficulty=1.5"], "difficulty"),
         (["corridor=random", "corridor.narrow_parts=[0,2]"], "narrow_parts"),
         (["corridor=random", "corridor.bend=0.5"], "bend"),
-        (["corridor.length=[3,4]"], "distribution of corridor=random"),
         (
             ["n_robots=[3,5,7,9]", "train.num_envs=30"],
             "multiple of the number of formation × team-size tasks (4)",
@@ -231,19 +231,19 @@ def test_distribution_sizes_and_threads_are_validated_naming_the_key(overrides, 
 
 
 def test_team_sizes_and_formations_make_the_tasks_of_a_run():
-    config = validate(compose_config(["n_robots=[3,5,7,9]", "corridor=random"]))
+    config = validate(compose_config())
     assert config.team_sizes == (3, 5, 7, 9)
     assert config.tasks == (("wedge", 3), ("wedge", 5), ("wedge", 7), ("wedge", 9))
     config = validate(compose_config(["formation=all", "n_robots=[3,9]"]))
     assert config.formation.names == ("circle", "wedge", "line")
     assert len(config.tasks) == 6 and ("line", 9) in config.tasks
-    single = validate(compose_config())
+    single = validate(compose_config(["n_robots=5"]))
     assert single.tasks == (("wedge", 5),) and single.threads == 1
     # The distribution comes from conf/corridor/random.yaml and reaches the simulator's type.
     params = validate(compose_config(["corridor=random", "corridor.bend=0.05"])).corridor.params()
     assert isinstance(params, RandomCorridorConfig) and params.bend == 0.05
     assert params.narrow_parts == (1, 3)
-    assert validate(compose_config()).corridor.params() is None
+    assert validate(compose_config(["corridor=narrowing"])).corridor.params() is None
 
 
 def test_list_keys_make_readable_run_directory_names():

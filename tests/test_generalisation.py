@@ -151,7 +151,7 @@ def test_training_validation_and_test_corridors_differ():
 
 
 def test_test_cells_hold_out_every_preset_not_trained_on():
-    config = validate(compose_config(["n_robots=[3,9]"]))  # trained on narrowing
+    config = validate(compose_config(["n_robots=[3,9]", "corridor=narrowing"]))
     cells = evaluation.test_cells(config)
     corridors = {c for c, _, _ in cells}
     assert corridors == {"random", "bridge", "curved", "user"}

@@ -34,7 +34,9 @@ from afor_trl.train import (
 
 REPO = Path(__file__).resolve().parent.parent
 # Two iterations of 400 frames (8 sub-envs × 50 steps), 2 epochs of 4 minibatches of 100.
-SMOKE = ["train=smoke", "env.max_steps=50"]
+# The authors' single task (the defaults train over team sizes on random corridors; those runs
+# are tested in test_generalisation.py).
+SMOKE = ["train=smoke", "env.max_steps=50", "corridor=narrowing", "n_robots=5"]
 SMALL_MODEL = ["model.encoder_cells=[32,32,32]", "model.latent_dim=32", "model.head_cells=32"]
 
 
