@@ -33,6 +33,8 @@ __all__ = [
     "capture_training_state",
     "check_compatible",
     "load_checkpoint",
+    "load_policy",
+    "policy_of",
     "restore_training_state",
     "save_checkpoint",
 ]
@@ -164,6 +166,36 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(state, tmp)
     os.replace(tmp, path)
+
+
+POLICY_KEYS = ("config", "observation_dim", "iteration", "frames", "actor", "critic")
+
+
+def policy_of(best: dict[str, Any], last: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The policy of a checkpoint alone, for sharing (``checkpoints/``): its config, actor and
+    critic, iteration and frames, without optimiser, simulator or collector state (a fifth of
+    the size; it cannot resume training). ``last``, the run's final checkpoint, adds the run's
+    whole metrics history and frame count (``run_history``, ``run_frames``)."""
+    policy = {"format_version": FORMAT_VERSION, "kind": "policy"}
+    policy.update({k: best[k] for k in POLICY_KEYS})
+    if last is not None:
+        policy["run_history"] = last["history"]
+        policy["run_frames"] = last["frames"]
+    return policy
+
+
+def load_policy(path: str | Path, device: torch.device | str = "cpu") -> dict[str, Any]:
+    """A policy file of :func:`policy_of` or any training checkpoint, as a dict holding at
+    least :data:`POLICY_KEYS`.
+
+    Raises:
+        ConfigError: ``path`` is neither.
+    """
+    state = load_checkpoint(path, device)
+    missing = [k for k in POLICY_KEYS if k not in state]
+    if missing:
+        raise ConfigError(f"{path} holds no policy: it lacks {missing}")
+    return state
 
 
 def load_checkpoint(path: str | Path, device: torch.device | str) -> dict[str, Any]:

@@ -5,12 +5,15 @@
         --out results/generalisation
 
 Each ``--run LABEL=DIR`` is one training run (its ``best_checkpoint.pt``, chosen on the
-validation split, and its ``checkpoint.pt`` for the training time); runs with the same label
+validation split, and its ``checkpoint.pt`` for the training time), or ``LABEL=FILE`` a policy
+file of ``checkpoints/`` (``--export DIR`` writes them); runs with the same label
 are the training seeds of one setting. Every policy is evaluated with the deterministic policy
 on ``--episodes`` episodes per cell, from the test split's seeds (``afor_trl.evaluation``):
 ``narrowing``, ``bridge``, ``curved``, held-out ``random`` corridors and the user corridor of
 the README, at each of ``--sizes`` and each formation of the run. A cell whose corridor the run
-trained on is marked ``(trained)``. Writes ``OUT.md`` (means over seeds, with each seed's SR,
+trained on is marked ``(trained)``. Where the run's own end-of-run test
+(``test_metrics.json``, the same split and policy) holds every cell with ``--episodes``
+episodes, its rows are taken as they are. Writes ``OUT.md`` (means over seeds, with each seed's SR,
 failures included) and ``OUT.json`` (every run's every cell).
 """
 
@@ -25,33 +28,52 @@ from pathlib import Path
 
 import torch
 
-from afor_trl.checkpoint import BEST_CHECKPOINT_NAME, CHECKPOINT_NAME, load_checkpoint
+from afor_trl.checkpoint import (
+    BEST_CHECKPOINT_NAME,
+    CHECKPOINT_NAME,
+    load_checkpoint,
+    load_policy,
+    policy_of,
+    save_checkpoint,
+)
 from afor_trl.config import config_with_overrides, validate
 from afor_trl.evaluation import TEST_PRESETS, USER, evaluate_cells, make_env
 from afor_trl.modules import make_afor_actor_critic
+from afor_trl.train import TEST_METRICS_NAME
 
 CORRIDORS = (*TEST_PRESETS, "random", USER)
 
 
-def evaluate_run(run_dir: Path, sizes: list[int], episodes: int) -> dict:
-    best = load_checkpoint(run_dir / BEST_CHECKPOINT_NAME, "cpu")
-    last = load_checkpoint(run_dir / CHECKPOINT_NAME, "cpu")
+def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
+    """A run directory (its best and final checkpoints) or a policy file of ``checkpoints/``."""
+    if source.is_dir():
+        last = load_checkpoint(source / CHECKPOINT_NAME, "cpu")
+        best = policy_of(load_checkpoint(source / BEST_CHECKPOINT_NAME, "cpu"), last)
+    else:
+        best = load_policy(source, "cpu")
     config = validate(config_with_overrides(best["config"]))
     env = make_env(config, 1, 0)
     actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
     actor.load_state_dict(best["actor"])
     cells = [(c, f, n) for c in CORRIDORS for f in config.formation.names for n in sizes]
     tick = time.perf_counter()
-    rows = evaluate_cells(actor, config, cells, episodes=episodes, split="test")
-    history = last["history"]
+    # The run's own end-of-run test (the same split, the same policy) where it holds the cells.
+    tested = source / TEST_METRICS_NAME
+    done = json.loads(tested.read_text()) if tested.is_file() else []
+    done = {(r["corridor"], r["formation"], r["n_robots"]): r for r in done}
+    if all(cell in done and done[cell]["episodes"] == episodes for cell in cells):
+        rows = [done[cell] for cell in cells]
+    else:
+        rows = evaluate_cells(actor, config, cells, episodes=episodes, split="test")
+    history = best.get("run_history", [])
     return {
-        "run": str(run_dir),
+        "run": str(source),
         "seed": config.seed,
         "trained_corridor": config.corridor.name,
         "trained_sizes": list(config.team_sizes),
         "formations": list(config.formation.names),
-        "frames": last["frames"],
-        "train_minutes": history[-1]["time/elapsed_s"] / 60,
+        "frames": best.get("run_frames", best["frames"]),
+        "train_minutes": history[-1]["time/elapsed_s"] / 60 if history else float("nan"),
         "best_iteration": best["iteration"],
         "best_frames": best["frames"],
         "eval_seconds": time.perf_counter() - tick,
@@ -117,18 +139,28 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[3, 5, 7, 9])
     p.add_argument("--out", type=Path, required=True, help="OUT.md and OUT.json are written")
     p.add_argument("--title", default="Generalisation")
+    p.add_argument("--export", type=Path, help="write each run's policy file to this folder")
     args = p.parse_args()
     torch.set_num_threads(1)
     results: dict[str, list[dict]] = defaultdict(list)
     for spec in args.run:
-        label, sep, run_dir = spec.partition("=")
-        if not sep or not Path(run_dir, BEST_CHECKPOINT_NAME).is_file():
-            p.error(f"--run {spec!r}: need LABEL=DIR with DIR/{BEST_CHECKPOINT_NAME}")
-        run = evaluate_run(Path(run_dir), args.sizes, args.episodes)
+        label, sep, source = spec.partition("=")
+        source = Path(source)
+        if not sep or not (source.is_file() or (source / BEST_CHECKPOINT_NAME).is_file()):
+            p.error(f"--run {spec!r}: need LABEL=DIR with DIR/{BEST_CHECKPOINT_NAME}, or a file")
+        run = evaluate_run(source, args.sizes, args.episodes)
         print(
             f"{label} seed {run['seed']}: {len(run['cells'])} cells in {run['eval_seconds']:.0f} s"
         )
         results[label].append(run)
+        if args.export and source.is_dir():
+            args.export.mkdir(parents=True, exist_ok=True)
+            last = load_checkpoint(source / CHECKPOINT_NAME, "cpu")
+            best = load_checkpoint(source / BEST_CHECKPOINT_NAME, "cpu")
+            name = f"{'-'.join(run['formations'])}_n{'-'.join(map(str, run['trained_sizes']))}"
+            path = args.export / f"{name}_{run['trained_corridor']}_s{run['seed']}.pt"
+            save_checkpoint(policy_of(best, last), path)
+            run["policy_file"] = str(path)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(results, indent=1))
     text = f"# {args.title}\n\n" + report(results, args.episodes, args.sizes)

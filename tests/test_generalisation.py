@@ -14,7 +14,7 @@ import torch
 
 import afor_trl.train
 from afor_trl import evaluation
-from afor_trl.config import MAX_SEED, MAX_TASKS, compose_config, validate
+from afor_trl.config import MAX_SEED, MAX_TASKS, ConfigError, compose_config, validate
 from afor_trl.evaluation import SPLITS, TASK_STRIDE, make_env, split_seed, user_corridor
 from afor_trl.train import make_tasks, train
 from envs import CorridorFormationSim, RandomCorridorConfig
@@ -280,3 +280,20 @@ def test_gates_follow_redrawn_corridors_and_checkpoints():
     torch.testing.assert_close(other.target(), sim.target())
     with pytest.raises(ValueError, match="waypoints"):
         CorridorFormationSim(2, 3, waypoints="centre")
+
+
+def test_a_policy_file_holds_the_policy_and_the_runs_history(multi_run, tmp_path):
+    from afor_trl.checkpoint import load_checkpoint, load_policy, policy_of, save_checkpoint
+
+    best = load_checkpoint(multi_run / "best_checkpoint.pt", "cpu")
+    last = load_checkpoint(multi_run / "checkpoint.pt", "cpu")
+    save_checkpoint(policy_of(best, last), tmp_path / "policy.pt")
+    policy = load_policy(tmp_path / "policy.pt")
+    assert "optimizer" not in policy and "simulator" not in policy
+    assert policy["run_frames"] == 1200 and len(policy["run_history"]) == 3
+    for name, value in best["actor"].items():
+        assert torch.equal(policy["actor"][name], value)
+    assert (tmp_path / "policy.pt").stat().st_size < (multi_run / "checkpoint.pt").stat().st_size
+    save_checkpoint({"format_version": 3, "config": {}}, tmp_path / "empty.pt")
+    with pytest.raises(ConfigError, match="holds no policy"):
+        load_policy(tmp_path / "empty.pt")
