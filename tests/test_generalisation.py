@@ -297,3 +297,88 @@ def test_a_policy_file_holds_the_policy_and_the_runs_history(multi_run, tmp_path
     save_checkpoint({"format_version": 3, "config": {}}, tmp_path / "empty.pt")
     with pytest.raises(ConfigError, match="holds no policy"):
         load_policy(tmp_path / "empty.pt")
+
+
+# --- one policy over team sizes: modules and loss ----------------------------------------------
+
+
+@pytest.mark.parametrize("aggregation", ["afor", "afor_mean", "dgnn"])
+def test_one_policy_serves_any_team_size_without_leakage_between_sub_envs(aggregation):
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from afor_trl.env import CorridorFormationEnv
+    from afor_trl.modules import make_afor_actor_critic
+
+    torch.manual_seed(0)
+    env3 = CorridorFormationEnv(num_envs=2, n_robots=3, seed=0)
+    actor, critic = make_afor_actor_critic(
+        env3,
+        comm_radius=2.0,
+        latent_dim=8,
+        head_cells=8,
+        encoder_cells=[8],
+        aggregation=aggregation,
+    )
+    for n in (3, 9):
+        obs = torch.randn(2, n, env3.sim.obs_dim)
+        pos = torch.randn(2, n, 2)
+        td = TensorDict({"agents": {"observation": obs, "position": pos}}, batch_size=[2])
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = critic(actor(td.clone()))
+        assert out["agents", "action"].shape == (2, n, 2)
+        # Changing sub-env 1 leaves sub-env 0's actions and values as they were.
+        other = td.clone()
+        other["agents", "observation"][1] += 5.0
+        other["agents", "position"][1] *= -1
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            changed = critic(actor(other))
+        torch.testing.assert_close(changed["agents", "action"][0], out["agents", "action"][0])
+        torch.testing.assert_close(
+            changed["agents", "state_value"][0], out["agents", "state_value"][0]
+        )
+
+
+def test_a_ppo_step_over_tasks_follows_the_mean_of_their_losses():
+    from afor_trl.config import TrainConfig
+    from afor_trl.env import CorridorFormationEnv
+    from afor_trl.modules import make_afor_actor_critic
+    from afor_trl.train import add_advantages, make_loss_module, optimizer_step
+
+    torch.manual_seed(0)
+    envs = {n: CorridorFormationEnv(num_envs=2, n_robots=n, seed=n, max_steps=20) for n in (3, 5)}
+    actor, critic = make_afor_actor_critic(
+        envs[3],
+        comm_radius=2.0,
+        latent_dim=8,
+        head_cells=8,
+        encoder_cells=[8],
+        aggregation="afor_mean",
+    )
+    loss_module = make_loss_module(actor, critic, TrainConfig())
+    batches = {}
+    for n, env in envs.items():
+        with torch.no_grad():
+            batch = env.rollout(6, actor, break_when_any_done=False)
+        add_advantages(batch, loss_module, n)
+        batches[n] = batch.reshape(-1)
+
+    class Recorder:  # an optimiser that keeps the gradient it is asked to apply
+        def step(self):
+            self.grads = [p.grad.clone() for p in loss_module.parameters()]
+
+        def zero_grad(self):
+            loss_module.zero_grad()
+
+    def grads(loss_tds):
+        rec = Recorder()
+        optimizer_step(loss_tds, loss_module, rec, max_grad_norm=1e9)
+        return rec.grads
+
+    torch.manual_seed(1)
+    both = grads([loss_module(batches[3]), loss_module(batches[5])])
+    torch.manual_seed(1)
+    g3 = grads(loss_module(batches[3]))
+    g5 = grads(loss_module(batches[5]))
+    for b, a, c in zip(both, g3, g5, strict=True):
+        torch.testing.assert_close(b, 0.5 * (a + c), atol=1e-6, rtol=1e-5)
