@@ -38,14 +38,18 @@ def main() -> None:
     for max_steps in args.max_steps:
         overrides = [*args.overrides, f"env.max_steps={max_steps}"]
         config = validate(config_with_overrides(state["config"], overrides))
-        offsets = formation_offsets(config.formation.name, config.n_robots)
-        for seed in args.seeds:
-            env = make_env(config, args.episodes, seed=seed)
-            actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
-            actor.load_state_dict(state["actor"])
-            metrics = evaluate(env, actor, max_steps, torch.cdist(offsets, offsets), seed)
-            shown = ", ".join(f"{k} {v:.3f}" for k, v in metrics.items())
-            print(f"max_steps {max_steps}, seed {seed}, {args.episodes} episodes: {shown}")
+        for formation, n in config.tasks:  # each formation and team size of the run
+            offsets = formation_offsets(formation, n)
+            for seed in args.seeds:
+                env = make_env(config, args.episodes, seed, formation=formation, n_robots=n)
+                actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+                actor.load_state_dict(state["actor"])
+                metrics = evaluate(env, actor, max_steps, torch.cdist(offsets, offsets), seed)
+                shown = ", ".join(f"{k} {v:.3f}" for k, v in metrics.items())
+                print(
+                    f"{formation} n={n}, max_steps {max_steps}, seed {seed}, {args.episodes} "
+                    f"episodes: {shown}"
+                )
 
 
 if __name__ == "__main__":

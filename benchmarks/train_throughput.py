@@ -48,6 +48,16 @@ from afor_trl.train import (
 # defaults (conf/model/gnn.yaml, conf/config.yaml) unless --wide pins the 128-wide modules and
 # plain invariant features the first figures in results/train_throughput.md were taken with.
 PPO_OVERRIDES = ["train.epochs=10", "train.minibatch_size=400"]
+# The setup of the recorded comparisons (results/train_throughput.md): one task, a wedge of 5 on
+# `narrowing` with 60 sub-envs, the paper's eq. (1) and point waypoints, whatever the training
+# defaults are now (a run over team sizes on random corridors).
+PPO_OVERRIDES += [
+    "corridor=narrowing",
+    "n_robots=5",
+    "train.num_envs=60",
+    "env.waypoints=point",
+    "model.aggregation=afor",
+]
 WIDE_OVERRIDES = [
     "model.encoder_cells=[128,128,128]",
     "model.latent_dim=128",
