@@ -81,6 +81,49 @@ def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
     }
 
 
+@torch.no_grad()
+def draw_episodes(source: Path, n: int, path: Path) -> None:
+    """One test-split episode of the policy of ``source`` on each corridor of the report, with
+    ``n`` robots: trails of the whole episode, robots at its end (red rims: blocked moves)."""
+    from matplotlib.figure import Figure
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from afor_trl.evaluation import split_seed
+    from envs.render import draw_frame
+
+    if source.is_dir():
+        best = load_checkpoint(source / BEST_CHECKPOINT_NAME, "cpu")
+    else:
+        best = load_policy(source, "cpu")
+    config = validate(config_with_overrides(best["config"]))
+    fig = Figure(figsize=(3.2 * len(CORRIDORS), 5.5))
+    axes = fig.subplots(1, len(CORRIDORS))
+    for k, (ax, corridor) in enumerate(zip(axes, CORRIDORS, strict=True)):
+        seed = split_seed("test", config.seed, 63 - k)  # test-split episodes, none reported
+        env = make_env(config, 1, seed, n_robots=n, corridor=corridor)
+        actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+        actor.load_state_dict(best["actor"])
+        td = env.reset()
+        trail = [env.sim.pos[0].clone()]
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(config.env.max_steps):
+                td = env.step(actor(td))
+                trail.append(env.sim.pos[0].clone())
+                if td["next", "done"].any():
+                    break
+                td = td["next"]
+        reached = int(env.sim.reached[0].sum())
+        draw_frame(
+            env.sim,
+            0,
+            ax,
+            trails=torch.stack(trail),
+            title=f"{corridor}: {reached}/{n} at goal, {len(trail) - 1} steps",
+        )
+    fig.tight_layout()
+    fig.savefig(path, dpi=70)
+
+
 def report(results: dict[str, list[dict]], episodes: int, sizes: list[int]) -> str:
     lines = [
         "Deterministic policies (best_checkpoint.pt, chosen on the validation split), "
@@ -140,6 +183,9 @@ def main() -> None:
     p.add_argument("--out", type=Path, required=True, help="OUT.md and OUT.json are written")
     p.add_argument("--title", default="Generalisation")
     p.add_argument("--export", type=Path, help="write each run's policy file to this folder")
+    p.add_argument(
+        "--figure", type=int, metavar="N", help="also draw OUT_<label>.png: an episode per corridor"
+    )
     args = p.parse_args()
     torch.set_num_threads(1)
     results: dict[str, list[dict]] = defaultdict(list)
@@ -162,6 +208,12 @@ def main() -> None:
             save_checkpoint(policy_of(best, last), path)
             run["policy_file"] = str(path)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    if args.figure:
+        for label, runs in results.items():
+            slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
+            figure = args.out.with_name(f"{args.out.name}_{slug}.png")
+            draw_episodes(Path(runs[0]["run"]), args.figure, figure)
+            print(f"{label}: {figure}")
     args.out.with_suffix(".json").write_text(json.dumps(results, indent=1))
     text = f"# {args.title}\n\n" + report(results, args.episodes, args.sizes)
     args.out.with_suffix(".md").write_text(text)
