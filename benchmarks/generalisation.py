@@ -182,6 +182,7 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[3, 5, 7, 9])
     p.add_argument("--out", type=Path, required=True, help="OUT.md and OUT.json are written")
     p.add_argument("--title", default="Generalisation")
+    p.add_argument("--preamble", type=Path, help="markdown placed after the title")
     p.add_argument("--export", type=Path, help="write each run's policy file to this folder")
     p.add_argument(
         "--figure", type=int, metavar="N", help="also draw OUT_<label>.png: an episode per corridor"
@@ -215,7 +216,8 @@ def main() -> None:
             draw_episodes(Path(runs[0]["run"]), args.figure, figure)
             print(f"{label}: {figure}")
     args.out.with_suffix(".json").write_text(json.dumps(results, indent=1))
-    text = f"# {args.title}\n\n" + report(results, args.episodes, args.sizes)
+    preamble = args.preamble.read_text().strip() + "\n\n" if args.preamble else ""
+    text = f"# {args.title}\n\n{preamble}" + report(results, args.episodes, args.sizes)
     args.out.with_suffix(".md").write_text(text)
     print(text)
 
