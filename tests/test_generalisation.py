@@ -5,6 +5,7 @@ curriculum, the end-of-run test and the thread count."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -382,3 +383,46 @@ def test_a_ppo_step_over_tasks_follows_the_mean_of_their_losses():
     g5 = grads(loss_module(batches[5]))
     for b, a, c in zip(both, g3, g5, strict=True):
         torch.testing.assert_close(b, 0.5 * (a + c), atol=1e-6, rtol=1e-5)
+
+
+# --- the report and the shipped policies ------------------------------------------------------
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_the_generalisation_report_gathers_runs_and_exports_policies(multi_run, tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "generalisation", REPO / "benchmarks" / "generalisation.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    run = module.evaluate_run(multi_run, [3, 5], episodes=2)
+    assert {(c["corridor"], c["n_robots"]) for c in run["cells"]} == {
+        (c, n) for c in module.CORRIDORS for n in (3, 5)
+    }
+    assert run["formations"] == ["wedge", "line"] and run["frames"] == 1200
+    text = module.report({"smoke": [run]}, 2, [3, 5])
+    assert "| wedge | random (held-out draws) |" in text and "| line | narrowing |" in text
+
+
+def test_the_shipped_policies_load_and_act():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from afor_trl.checkpoint import load_policy
+    from afor_trl.config import config_with_overrides
+    from afor_trl.modules import make_afor_actor_critic
+
+    manifest = json.loads((REPO / "checkpoints" / "manifest.json").read_text())
+    assert {m["formation"][0] for m in manifest} == {"circle", "wedge", "line"}
+    for entry in manifest:
+        policy = load_policy(REPO / "checkpoints" / entry["file"])
+        config = validate(config_with_overrides(policy["config"]))
+        assert config.seed == entry["seed"] and policy["run_frames"] == entry["frames"]
+        env = make_env(config, 2, split_seed("test", 0), n_robots=7)
+        actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+        actor.load_state_dict(policy["actor"])
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            action = actor(env.reset())["agents", "action"]
+        assert action.shape == (2, 7, 2) and torch.isfinite(action).all()
