@@ -1,16 +1,20 @@
 """Train AFOR, BL or DGNN with PPO on the corridor-formation env (SPEC §5; paper §III-B).
 
-    python -m afor_trl.train                                  # AFOR, wedge of 5, narrowing
+    python -m afor_trl.train                      # AFOR, wedges of 3-9, random corridors
     python -m afor_trl.train formation=circle n_robots=7 algo=bl
-    python -m afor_trl.train train=smoke env.max_steps=50     # two tiny iterations
-    python -m afor_trl.train -m formation=circle,wedge,line n_robots=3,5,7 seed=0,1
+    python -m afor_trl.train corridor=narrowing n_robots=5      # the authors' single task
+    python -m afor_trl.train train=smoke env.max_steps=50       # two tiny iterations
+    python -m afor_trl.train -m formation=circle,wedge,line seed=0,1
     python -m afor_trl.train resume=outputs/<run>/checkpoint.pt <the run's overrides>
 
 The loop reads top to bottom, as TorchRL's ``sota-implementations/multiagent/mappo_ippo.py``:
 env → modules → loss → collector → for each batch: GAE, epochs of minibatch PPO updates over
 every robot (one loss trains both levels of the hierarchy, paper eq. 3), metrics, periodic
-deterministic evaluation, checkpoints. The run directory (Hydra's) receives ``.hydra/``,
-``metrics.csv``, ``checkpoint.pt`` and ``learning_curve.png``.
+deterministic evaluation on the validation split, checkpoints, and at the end the test split.
+A run over several formations or team sizes has one env and collector per task (a
+:class:`Task`), and each PPO step averages the tasks' minibatch losses. The run directory
+(Hydra's) receives ``.hydra/``, ``metrics.csv``, ``checkpoint.pt``, ``best_checkpoint.pt``,
+``learning_curve.png`` and ``test_metrics.json`` / ``.md``.
 """
 
 from __future__ import annotations

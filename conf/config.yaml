@@ -1,7 +1,9 @@
 # Training config of `python -m afor_trl.train` (schema: afor_trl/config.py, validated at start).
+#   python -m afor_trl.train                      # one policy, wedges of 3-9, random corridors
 #   python -m afor_trl.train formation=circle n_robots=7
-#   python -m afor_trl.train algo=dgnn corridor=random train.total_frames=1_000_000
-#   python -m afor_trl.train -m formation=circle,wedge,line n_robots=3,5,7 seed=0,1
+#   python -m afor_trl.train algo=dgnn train.total_frames=1_000_000
+#   python -m afor_trl.train corridor=narrowing n_robots=5  # the authors' single task
+#   python -m afor_trl.train -m formation=circle,wedge,line seed=0,1
 #   python -m afor_trl.train resume=outputs/<run>/checkpoint.pt <the run's own overrides>
 defaults:
   - config_schema
