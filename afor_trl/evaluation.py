@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -165,9 +164,3 @@ def write_test_report(rows: list[dict[str, Any]], path: str | Path, title: str) 
     sr = [r["sr"] for r in rows]
     lines += ["", f"Mean SR over the cells: {sum(sr) / len(sr):.3f}" if sr else "", ""]
     path.with_suffix(".md").write_text("\n".join(lines))
-
-
-def mean_of(rows: list[dict[str, Any]], key: str) -> float:
-    """Mean of ``key`` over ``rows`` (NaN for none)."""
-    values = [r[key] for r in rows]
-    return sum(values) / len(values) if values else math.nan
