@@ -134,8 +134,9 @@ def restore_training_state(
     envs, collectors = _listed(env), _listed(collector)
     buffers, trackers = _listed(replay_buffer), _listed(tracker)
     # Format 1 and 2 checkpoints hold one task's entries, not lists.
-    per_task = {k: _listed(state[k]) for k in ("simulator", "carrier", "sampler")}
-    per_task["success_tracker"] = _listed(state["success_tracker"])
+    per_task = {
+        k: _listed(state[k]) for k in ("simulator", "carrier", "sampler", "success_tracker")
+    }
     if any(len(v) != len(envs) for v in per_task.values()):
         raise ConfigError(
             f"the checkpoint holds {len(per_task['simulator'])} training tasks, this run "

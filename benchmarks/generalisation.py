@@ -27,6 +27,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from afor_trl.checkpoint import (
     BEST_CHECKPOINT_NAME,
@@ -36,7 +37,7 @@ from afor_trl.checkpoint import (
     policy_of,
     save_checkpoint,
 )
-from afor_trl.config import config_with_overrides, validate
+from afor_trl.config import Config, config_with_overrides, validate
 from afor_trl.evaluation import TEST_PRESETS, USER, evaluate_cells, make_env
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.train import TEST_METRICS_NAME
@@ -44,17 +45,23 @@ from afor_trl.train import TEST_METRICS_NAME
 CORRIDORS = (*TEST_PRESETS, "random", USER)
 
 
-def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
-    """A run directory (its best and final checkpoints) or a policy file of ``checkpoints/``."""
+def load_run(source: Path) -> tuple[dict, Config, nn.Module]:
+    """The policy of a run directory (its best checkpoint, with the final one's history) or of
+    a policy file of ``checkpoints/``: the policy dict, its config and its actor."""
     if source.is_dir():
         last = load_checkpoint(source / CHECKPOINT_NAME, "cpu")
         best = policy_of(load_checkpoint(source / BEST_CHECKPOINT_NAME, "cpu"), last)
     else:
         best = load_policy(source, "cpu")
     config = validate(config_with_overrides(best["config"]))
-    env = make_env(config, 1, 0)
-    actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+    actor, _ = make_afor_actor_critic(make_env(config, 1, 0), **dataclasses.asdict(config.model))
     actor.load_state_dict(best["actor"])
+    return best, config, actor
+
+
+def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
+    """A run directory (its best and final checkpoints) or a policy file of ``checkpoints/``."""
+    best, config, actor = load_run(source)
     cells = [(c, f, n) for c in CORRIDORS for f in config.formation.names for n in sizes]
     tick = time.perf_counter()
     # The run's own end-of-run test (the same split, the same policy) where it holds the cells.
@@ -91,18 +98,12 @@ def draw_episodes(source: Path, n: int, path: Path) -> None:
     from afor_trl.evaluation import split_seed
     from envs.render import draw_frame
 
-    if source.is_dir():
-        best = load_checkpoint(source / BEST_CHECKPOINT_NAME, "cpu")
-    else:
-        best = load_policy(source, "cpu")
-    config = validate(config_with_overrides(best["config"]))
+    _, config, actor = load_run(source)
     fig = Figure(figsize=(3.2 * len(CORRIDORS), 5.5))
     axes = fig.subplots(1, len(CORRIDORS))
     for k, (ax, corridor) in enumerate(zip(axes, CORRIDORS, strict=True)):
         seed = split_seed("test", config.seed, 63 - k)  # test-split episodes, none reported
         env = make_env(config, 1, seed, n_robots=n, corridor=corridor)
-        actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
-        actor.load_state_dict(best["actor"])
         td = env.reset()
         trail = [env.sim.pos[0].clone()]
         with set_exploration_type(ExplorationType.DETERMINISTIC):

@@ -329,17 +329,17 @@ def cli_env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(REPO), "HYDRA_FULL_ERROR": "0"}
 
 
+def run_cli(cwd: Path, *overrides: str, timeout: int = 120) -> subprocess.CompletedProcess:
+    """``python -m afor_trl.train *overrides`` in ``cwd``, its output captured."""
+    return subprocess.run(
+        cli(*overrides), cwd=cwd, env=cli_env(), capture_output=True, text=True, timeout=timeout
+    )
+
+
 def test_cli_runs_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
     overrides = [*SMOKE, "env.max_steps=20", "formation=circle", "n_robots=4"]
-    done = subprocess.run(
-        cli(*overrides, f"hydra.run.dir={run_dir}"),
-        cwd=tmp_path,
-        env=cli_env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    done = run_cli(tmp_path, *overrides, f"hydra.run.dir={run_dir}")
     assert done.returncode == 0, done.stderr[-3000:]
     assert [r["frames"] for r in read_metrics(run_dir)] == ["400", "800"]
     resolved = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
@@ -348,14 +348,7 @@ def test_cli_runs_end_to_end(tmp_path):
 
 
 def test_cli_bad_value_exits_with_its_message(tmp_path):
-    done = subprocess.run(
-        cli("train.lr=-1", f"hydra.run.dir={tmp_path / 'run'}"),
-        cwd=tmp_path,
-        env=cli_env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    done = run_cli(tmp_path, "train.lr=-1", f"hydra.run.dir={tmp_path / 'run'}")
     assert done.returncode == 2
     assert "invalid config train: lr must be > 0, got -1.0" in done.stdout + done.stderr
     assert "Traceback" not in done.stderr
@@ -446,19 +439,14 @@ def test_cli_sweeps_over_team_size_lists_side_by_side_with_joblib(tmp_path):
     each by default, and list values (a run over several team sizes) sweep like any other."""
     sweep_dir = tmp_path / "sweep"
     overrides = [*SMOKE, "env.max_steps=20", "train.total_frames=400", "train.test_episodes=0"]
-    done = subprocess.run(
-        cli(
-            "-m",
-            "hydra/launcher=joblib",
-            "hydra.launcher.n_jobs=2",
-            *overrides,
-            "n_robots=[3,4],5",
-            f"hydra.sweep.dir={sweep_dir}",
-        ),
-        cwd=tmp_path,
-        env=cli_env(),
-        capture_output=True,
-        text=True,
+    done = run_cli(
+        tmp_path,
+        "-m",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        *overrides,
+        "n_robots=[3,4],5",
+        f"hydra.sweep.dir={sweep_dir}",
         timeout=180,
     )
     assert done.returncode == 0, done.stderr[-3000:]
