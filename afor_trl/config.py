@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
+from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
@@ -477,8 +478,16 @@ def config_dir() -> Path:
 def compose_config(overrides: list[str] | None = None) -> DictConfig:
     """The config ``python -m afor_trl.train *overrides`` would run with, outside Hydra's app
     (tests, notebooks). Hydra's own settings (``hydra.*``) are not included."""
-    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        return compose(config_name="config", overrides=list(overrides or []))
+    # Inside another Hydra app (afor_trl.evaluate), set its global state aside meanwhile.
+    outer = GlobalHydra.instance()
+    saved = outer.hydra if outer.is_initialized() else None
+    outer.clear()
+    try:
+        with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+            return compose(config_name="config", overrides=list(overrides or []))
+    finally:
+        if saved is not None:
+            GlobalHydra.instance().initialize(saved)
 
 
 def config_with_overrides(

@@ -10,7 +10,8 @@ return them, with the per-robot flags at ``("next", "agents", "info", flag)`` ``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
 
 import torch
 from tensordict import TensorDictBase
@@ -18,9 +19,28 @@ from torch import Tensor
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["SuccessTracker", "episode_metrics", "evaluate", "formation_error"]
+from envs.corridor import Corridor
+
+__all__ = [
+    "CFI_DELTAS",
+    "Episodes",
+    "SuccessTracker",
+    "bootstrap_ci",
+    "cfi",
+    "collect_episodes",
+    "episode_metrics",
+    "episode_scores",
+    "evaluate",
+    "formation_error",
+    "free_width",
+    "oscillation",
+    "shape_integrity",
+    "template_width",
+]
 
 COLLISION_FLAGS = ("robot_collision_event", "wall_collision_event")
+CFI_DELTAS = (0.5, 0.3, 0.1, 0.03)  # m, the paper's Table I
+REVERSAL_DEADBAND = 0.05  # m/s: slower sideways motion has no sign (oscillation())
 
 
 def _flag(data: TensorDictBase, name: str) -> Tensor:
@@ -125,3 +145,340 @@ def evaluate(
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(max_steps, policy, break_when_any_done=False)
     return episode_metrics(rollout, desired)
+
+
+# ---------------------------------------------------------------------------------------------
+# Formation integrity (CFI) and oscillation, SPEC §6, on whole episodes
+
+
+def shape_integrity(position: Tensor, template: Tensor) -> Tensor:
+    """``ε = 1 − Procrustes disparity`` of ``position`` ``[..., n, 2]`` against ``template``
+    ``[n, 2]`` (robot i ↔ slot i), over translation, rotation and uniform scale, with no
+    reflection; returns ``[...]`` in [0, 1] (0 for a team collapsed to one point).
+
+    In 2-D, with both point sets centred and read as complex numbers ``x`` (template) and
+    ``y``, the best rotation and scale leave a disparity of ``1 − |Σ conj(x_i) y_i|² /
+    (‖x‖² ‖y‖²)`` (scipy's ``procrustes`` would also allow the reflection, ``Σ x_i y_i``)."""
+    x = template - template.mean(-2, keepdim=True)
+    y = position - position.mean(-2, keepdim=True)
+    x = torch.complex(x[..., 0], x[..., 1])
+    y = torch.complex(y[..., 0], y[..., 1])
+    cross = (x.conj() * y).sum(-1).abs().square()
+    norms = x.abs().square().sum(-1) * y.abs().square().sum(-1)
+    return torch.where(norms > 1e-12, cross / norms.clamp_min(1e-12), torch.zeros_like(cross))
+
+
+def template_width(template: Tensor) -> float:
+    """``W*``: the template's extent (centre to centre) across the direction of travel (the
+    team frame's x axis, SPEC §3)."""
+    return float(template[:, 0].max() - template[:, 0].min())
+
+
+def free_width(corridor: Corridor, position: Tensor) -> tuple[Tensor, Tensor]:
+    """The corridor's free width where the team is and its lateral axis at the team centroid.
+
+    Args:
+        corridor: ``E`` corridors, one per episode.
+        position: ``[E, T, n, 2]``.
+
+    Returns:
+        ``(w [E, T], lateral [E, T, 2])``: ``w`` the narrowest free width over the team's
+        extent along the corridor (the robots inside it, and every width vertex between the
+        rearmost and the foremost of them); the world width while no robot is inside.
+    """
+    E, T, n, _ = position.shape
+    s, width, _, inside = corridor.project(position.reshape(E, T * n, 2))
+    s, width, inside = (v.reshape(E, T, n) for v in (s, width, inside))
+    big = torch.finfo(s.dtype).max
+    w = torch.where(inside, width, torch.full_like(width, big)).amin(-1)  # [E, T]
+    lo = torch.where(inside, s, torch.full_like(s, big)).amin(-1)
+    hi = torch.where(inside, s, torch.full_like(s, -big)).amax(-1)
+    seg = (corridor.centreline[:, 1:] - corridor.centreline[:, :-1]).norm(dim=-1)
+    vertex_s = torch.cat([seg.new_zeros(E, 1), seg.cumsum(-1)], -1)  # [E, K]
+    between = (vertex_s[:, None] >= lo[..., None]) & (vertex_s[:, None] <= hi[..., None])
+    widths = corridor.widths[:, None].expand(E, T, -1)
+    w = torch.minimum(w, torch.where(between, widths, torch.full_like(widths, big)).amin(-1))
+    world = (corridor.world[:, 1] - corridor.world[:, 0])[:, None].expand(E, T)
+    w = torch.where(inside.any(-1), w, world)
+    _, _, lateral, _ = corridor.project(position.mean(-2))  # [E, T, 2]
+    return w, lateral
+
+
+def cfi(
+    position: Tensor,
+    valid: Tensor,
+    corridor: Corridor,
+    template: Tensor,
+    radius: float,
+    deltas: Sequence[float] = CFI_DELTAS,
+    beta: float = 0.5,
+) -> dict[float, Tensor]:
+    """The contextual formation integrity of SPEC §6 of each episode, in [0, 1].
+
+    Per step: ``W_t`` the team's width (centre to centre) on the corridor's lateral axis at its
+    centroid; the target ``T_t = min(W*, w_t − 2·(2r))`` (the template's width, or the usable
+    free width ``w_t`` of :func:`free_width` less twice the robot width);
+    ``gap_t(δ) = clip(1 − max(0, |W_t − T_t| − δ)/δ, 0, 1)``; ``ε_t`` of
+    :func:`shape_integrity`; ``CFI_t(δ) = β·gap_t(δ) + (1 − β)·ε_t``, averaged over the
+    episode's steps.
+
+    Args:
+        position: ``[E, T, n, 2]`` positions after each step.
+        valid: ``[E, T]`` bool, the steps of each episode (until every robot arrived or time
+            ran out); every episode needs one.
+        corridor: the ``E`` episodes' corridors.
+        template: ``[n, 2]`` formation offsets in the team frame.
+        radius: robot radius ``r``.
+        deltas: tolerances ``δ`` (m), each > 0.
+        beta: weight of the gap term, in [0, 1].
+
+    Returns:
+        ``{δ: [E]}``.
+    """
+    if any(not d > 0 for d in deltas):
+        raise ValueError(f"every CFI delta must be > 0, got {list(deltas)}")
+    if not 0 <= beta <= 1:
+        raise ValueError(f"beta must be in [0, 1], got {beta}")
+    steps = valid.float().sum(-1)
+    if not (steps > 0).all():
+        raise ValueError("every episode needs at least one valid step")
+    w, lateral = free_width(corridor, position)
+    lat = (position * lateral.unsqueeze(-2)).sum(-1)  # [E, T, n]
+    width = lat.amax(-1) - lat.amin(-1)
+    target = torch.clamp(w - 4 * radius, max=template_width(template))
+    miss = (width - target).abs()
+    eps = shape_integrity(position, template.to(position))
+    out = {}
+    for d in deltas:
+        gap = (1 - (miss - d).clamp_min(0) / d).clamp(0, 1)
+        per_step = beta * gap + (1 - beta) * eps
+        out[float(d)] = (per_step * valid).sum(-1) / steps
+    return out
+
+
+def oscillation(
+    position: Tensor,
+    valid: Tensor,
+    arrived_at: Tensor,
+    corridor: Corridor,
+    dt: float,
+    deadband: float = REVERSAL_DEADBAND,
+) -> dict[str, Tensor]:
+    """The oscillation figures of SPEC §6 of each episode, from the positions alone.
+
+    Velocities are the realised ones, ``v_t = (p_t − p_{t−1})/dt`` (a blocked move is a
+    stop). Over the episode's steps (``valid``):
+
+    - ``osc_accel``: mean ``‖v_t − v_{t−1}‖/dt`` over robots and steps (m/s²);
+    - ``osc_reversals``: sign changes of the lateral velocity (on the corridor's lateral axis
+      at the robot) per robot-second; speeds below ``deadband`` (m/s) carry no sign, so that
+      standing still is not counted;
+    - ``path_efficiency``: for each robot that reached its goal, the straight distance from its
+      start to where it first reached it over the length of its path until then, averaged over
+      those robots (NaN in an episode where none did).
+
+    Args:
+        position: ``[E, T + 1, n, 2]``: the start, then the position after each step.
+        valid: ``[E, T]`` bool, the steps of each episode.
+        arrived_at: ``[E, n]`` long, the step (0-based) at which each robot first reached its
+            goal, or ``-1``.
+        corridor: the ``E`` episodes' corridors.
+        dt: the step length (s).
+        deadband: the lateral speed below which a robot's sideways motion has no sign.
+
+    Returns:
+        ``{"osc_accel", "osc_reversals", "path_efficiency"}``, each ``[E]``.
+    """
+    E, T1, n, _ = position.shape
+    step = position[:, 1:] - position[:, :-1]  # [E, T, n, 2]
+    v = step / dt
+    both = valid[:, 1:] & valid[:, :-1]  # [E, T-1]
+    accel = (v[:, 1:] - v[:, :-1]).norm(dim=-1).mean(-1) / dt  # [E, T-1]
+    pairs = both.float().sum(-1)
+    osc_accel = (accel * both).sum(-1) / pairs.clamp_min(1)
+    osc_accel = torch.where(pairs > 0, osc_accel, torch.full_like(osc_accel, float("nan")))
+
+    _, _, lateral, _ = corridor.project(position[:, :-1].reshape(E, (T1 - 1) * n, 2))
+    v_lat = (v * lateral.reshape(E, T1 - 1, n, 2)).sum(-1)  # [E, T, n]
+    sign = torch.sign(v_lat) * (v_lat.abs() > deadband) * valid.unsqueeze(-1)
+    t = torch.arange(T1 - 1, device=position.device).view(1, -1, 1).expand_as(sign)
+    last = torch.where(sign != 0, t, torch.zeros_like(t)).cummax(1).values
+    last_sign = sign.gather(1, last)  # the latest nonzero sign up to t (0 if none yet)
+    flips = (sign[:, 1:] != 0) & (last_sign[:, :-1] != 0) & (sign[:, 1:] != last_sign[:, :-1])
+    seconds = valid.float().sum(-1) * dt * n
+    osc_reversals = flips.float().sum((1, 2)) / seconds.clamp_min(1e-9)
+
+    arrived = arrived_at >= 0
+    upto = t <= arrived_at.unsqueeze(1)  # [E, T, n]: transitions until the first arrival
+    length = (step.norm(dim=-1) * upto).sum(1)  # [E, n]
+    end = position.gather(1, (arrived_at.clamp_min(0) + 1).view(E, 1, n, 1).expand(E, 1, n, 2))
+    straight = (end.squeeze(1) - position[:, 0]).norm(dim=-1)
+    ratio = torch.where(arrived & (length > 0), straight / length.clamp_min(1e-9), 0.0)
+    count = (arrived & (length > 0)).float().sum(-1)
+    efficiency = ratio.sum(-1) / count.clamp_min(1)
+    efficiency = torch.where(count > 0, efficiency, torch.full_like(efficiency, float("nan")))
+    return {
+        "osc_accel": osc_accel,
+        "osc_reversals": osc_reversals,
+        "path_efficiency": efficiency,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Whole episodes: collection, per-episode scores, confidence intervals
+
+
+@dataclass
+class Episodes:
+    """One episode of each of ``E`` sub-envs, from its reset to its end (:func:`collect_episodes`).
+
+    Attributes:
+        position: ``[E, T + 1, n, 2]``: the start, then the position after each step (after an
+            episode's end: the next episode's, masked by ``valid``).
+        valid: ``[E, T]`` bool, the steps of each episode.
+        success: ``[E, n]`` bool: at the goal at the end, with no collision event in between.
+        arrived_at: ``[E, n]`` long: the step at which each robot first reached its goal, or −1.
+        corridor: the episodes' corridors (batch ``E``).
+        goal: ``[E, n, 2]`` the robots' goals.
+        template: ``[n, 2]`` formation offsets in the team frame.
+        radius: robot radius (m).
+        dt: step length (s).
+    """
+
+    position: Tensor
+    valid: Tensor
+    success: Tensor
+    arrived_at: Tensor
+    corridor: Corridor
+    goal: Tensor
+    template: Tensor
+    radius: float
+    dt: float
+
+    @property
+    def steps(self) -> Tensor:
+        """``[E]`` length of each episode in steps."""
+        return self.valid.sum(-1)
+
+
+@torch.no_grad()
+def collect_episodes(
+    env: EnvBase,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    seed: int,
+    max_steps: int | None = None,
+) -> Episodes:
+    """The first episode of every sub-env of a ``CorridorFormationEnv``, with the
+    deterministic policy (the mode of its distribution), from episodes fixed by ``seed``. Stops
+    as soon as every sub-env has ended one (at most ``max_steps``, the env's by default). Draws
+    nothing from the global torch RNG."""
+    sim = env.sim
+    max_steps = sim.cfg.max_steps if max_steps is None else max_steps
+    env.set_seed(seed)
+    td = env.reset()
+    E = sim.num_envs
+    corridor = sim.corridor
+    if corridor.batch_size != E:
+        corridor = corridor.index(torch.zeros(E, dtype=torch.long, device=corridor.device))
+    corridor = Corridor(*(getattr(corridor, f.name).clone() for f in fields(Corridor)))
+    goal = sim.goal.clone()
+    positions = [td.get(("agents", "position")).clone()]
+    done, at_goal, collided = [], [], []
+    ended = torch.zeros(E, dtype=torch.bool, device=sim.device)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(max_steps):
+            td, next_td = env.step_and_maybe_reset(policy(td))
+            nxt = td.get("next")
+            positions.append(nxt.get(("agents", "position")).clone())
+            done.append(nxt.get("done").reshape(E).clone())
+            info = nxt.get(("agents", "info"))
+            at_goal.append(info.get("at_goal").squeeze(-1).clone())
+            hit = info.get(COLLISION_FLAGS[0]) | info.get(COLLISION_FLAGS[1])
+            collided.append(hit.squeeze(-1).clone())
+            ended |= done[-1]
+            if ended.all():
+                break
+            td = next_td
+    if not ended.all():
+        raise ValueError(f"an episode outlasted max_steps={max_steps}; pass the env's or more")
+    done_t = torch.stack(done, 1)  # [E, T]
+    valid = (done_t.long().cumsum(-1) - done_t.long()) == 0
+    at_goal_t = torch.stack(at_goal, 1) & valid.unsqueeze(-1)  # [E, T, n]
+    collided_t = (torch.stack(collided, 1) & valid.unsqueeze(-1)).any(1)
+    T = done_t.shape[1]
+    first = torch.where(at_goal_t, torch.arange(T, device=sim.device).view(1, T, 1), T).amin(1)
+    arrived_at = torch.where(first < T, first, torch.full_like(first, -1))
+    return Episodes(
+        position=torch.stack(positions, 1),
+        valid=valid,
+        success=at_goal_t.any(1) & ~collided_t,
+        arrived_at=arrived_at,
+        corridor=corridor,
+        goal=goal,
+        template=sim.offsets.clone(),
+        radius=sim.cfg.radius,
+        dt=sim.cfg.dt,
+    )
+
+
+def episode_scores(episodes: Episodes, deltas: Sequence[float] = CFI_DELTAS) -> dict[str, Tensor]:
+    """Every figure of SPEC §6 for each episode, ``[E]`` each: ``sr`` (the fraction of its
+    robots that succeed), ``team_sr`` (1 where all do), ``formation_error`` (m, mean over
+    steps), ``cfi/<δ>`` (:func:`cfi`) and the :func:`oscillation` figures."""
+    ep = episodes
+    after = ep.position[:, 1:]
+    desired = torch.cdist(ep.template, ep.template).to(after)
+    steps = ep.valid.float()
+    error = (formation_error(after, desired) * steps).sum(-1) / steps.sum(-1)
+    scores = {
+        "sr": ep.success.float().mean(-1),
+        "team_sr": ep.success.all(-1).float(),
+        "formation_error": error,
+    }
+    for d, value in cfi(after, ep.valid, ep.corridor, ep.template, ep.radius, deltas).items():
+        scores[f"cfi/{d:g}"] = value
+    scores.update(oscillation(ep.position, ep.valid, ep.arrived_at, ep.corridor, ep.dt))
+    return scores
+
+
+def bootstrap_ci(
+    scores: Sequence[Tensor] | Tensor,
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
+) -> tuple[float, tuple[float, float]]:
+    """The mean of per-episode ``scores`` of several training seeds and its two-stage
+    (hierarchical) bootstrap confidence interval: each resample draws the training seeds with
+    replacement, then each drawn seed's episodes with replacement, so that the interval holds
+    the spread between training runs as well as between episodes. NaN scores (e.g. path
+    efficiency where no robot arrived) are left out.
+
+    Args:
+        scores: one ``[E]`` tensor per training seed (the same ``E`` for every seed), or
+            ``[S, E]``.
+        confidence: the interval's coverage, in (0, 1).
+        resamples: bootstrap resamples.
+        seed: of the resampling (the interval is reproducible).
+
+    Returns:
+        ``(mean, (low, high))``; NaN everywhere when every score is NaN.
+    """
+    values = torch.stack(list(scores)) if not isinstance(scores, Tensor) else scores
+    values = values.detach().double().cpu()
+    if values.dim() != 2 or values.numel() == 0:
+        raise ValueError(f"scores must be [seeds, episodes], got shape {tuple(values.shape)}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    if values.isnan().all():
+        nan = float("nan")
+        return nan, (nan, nan)
+    S, E = values.shape
+    g = torch.Generator().manual_seed(seed)
+    runs = torch.randint(S, (resamples, S, 1), generator=g)
+    eps = torch.randint(E, (resamples, S, E), generator=g)
+    drawn = values[runs, eps]  # [R, S, E]
+    means = drawn.nansum((1, 2)) / (~drawn.isnan()).sum((1, 2)).clamp_min(1)
+    means = means[(~drawn.isnan()).any(-1).any(-1)]
+    alpha = (1 - confidence) / 2
+    low, high = torch.quantile(means, torch.tensor([alpha, 1 - alpha], dtype=means.dtype))
+    return values.nanmean().item(), (low.item(), high.item())

@@ -35,10 +35,10 @@ from afor_trl.checkpoint import (
     load_checkpoint,
     load_policy,
     policy_of,
-    save_checkpoint,
 )
 from afor_trl.config import Config, config_with_overrides, validate
 from afor_trl.evaluation import TEST_PRESETS, USER, evaluate_cells, make_env
+from afor_trl.experiments import export_run
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.train import TEST_METRICS_NAME
 
@@ -202,13 +202,8 @@ def main() -> None:
         )
         results[label].append(run)
         if args.export and source.is_dir():
-            args.export.mkdir(parents=True, exist_ok=True)
-            last = load_checkpoint(source / CHECKPOINT_NAME, "cpu")
-            best = load_checkpoint(source / BEST_CHECKPOINT_NAME, "cpu")
-            name = f"{'-'.join(run['formations'])}_n{'-'.join(map(str, run['trained_sizes']))}"
-            path = args.export / f"{name}_{run['trained_corridor']}_s{run['seed']}.pt"
-            save_checkpoint(policy_of(best, last), path)
-            run["policy_file"] = str(path)
+            entry = export_run(source, args.export)
+            run["policy_file"] = str(args.export / entry["file"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if args.figure:
         for label, runs in results.items():

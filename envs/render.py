@@ -17,6 +17,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.patches import Circle
 from torch import Tensor
 
+from envs.corridor import Corridor
 from envs.scenario import CorridorFormationSim
 
 WALL_COLOUR = "0.25"
@@ -28,18 +29,24 @@ def _colours(n: int):
 
 
 def _setup(ax, sim: CorridorFormationSim, env_index: int):
-    walls = sim.corridor.walls[env_index].detach().cpu()
+    return setup_axes(ax, sim.corridor, sim.goal[env_index], env_index)
+
+
+def setup_axes(ax, corridor: Corridor, goals: Tensor, env_index: int = 0):
+    """Draws corridor ``env_index``'s walls (grey), centreline and the goals ``[n, 2]`` (one
+    colour per robot) on ``ax``; returns the robots' colours."""
+    walls = corridor.walls[env_index].detach().cpu()
     ax.add_collection(LineCollection(walls.numpy(), colors=WALL_COLOUR, linewidths=2))
-    x0, x1, y0, y1 = sim.corridor.world[env_index].tolist()
+    x0, x1, y0, y1 = corridor.world[env_index].tolist()
     ax.set_xlim(x0 - 0.1, x1 + 0.1)
     ax.set_ylim(y0 - 0.1, y1 + 0.1)
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    c = sim.corridor.centreline[env_index].cpu()
+    c = corridor.centreline[env_index].cpu()
     ax.plot(c[:, 0], c[:, 1], ls=":", color="0.6", lw=1)
-    colours = _colours(sim.n)
-    goals = sim.goal[env_index].cpu()
+    colours = _colours(goals.shape[0])
+    goals = goals.detach().cpu()
     ax.scatter(goals[:, 0], goals[:, 1], marker="x", c=colours, s=40, zorder=3)
     return colours
 
@@ -97,9 +104,36 @@ def animate(
 ) -> FuncAnimation:
     """Animates ``positions`` ``[T, n, 2]`` over sub-env ``env_index``'s corridor; saves a GIF at
     ``path`` when given (every ``stride``-th frame, at ``fps``)."""
+    return animate_positions(
+        sim.corridor,
+        sim.goal[env_index],
+        positions,
+        sim.cfg.radius,
+        sim.cfg.dt,
+        env_index=env_index,
+        path=path,
+        fps=fps,
+        stride=stride,
+    )
+
+
+def animate_positions(
+    corridor: Corridor,
+    goals: Tensor,
+    positions: Tensor,
+    radius: float,
+    dt: float,
+    env_index: int = 0,
+    path: str | Path | None = None,
+    fps: int = 20,
+    stride: int = 2,
+) -> FuncAnimation:
+    """:func:`animate` without a sim: ``positions`` ``[T, n, 2]`` in corridor ``env_index`` of
+    ``corridor``, towards ``goals`` ``[n, 2]``, robots of ``radius``, frames ``dt`` apart."""
+    positions = positions.detach().cpu()
     fig, ax = plt.subplots(figsize=(4, 5))
-    colours = _setup(ax, sim, env_index)
-    discs = [Circle((0, 0), sim.cfg.radius, fc=c, ec="k") for c in colours]
+    colours = setup_axes(ax, corridor, goals, env_index)
+    discs = [Circle((0, 0), radius, fc=c, ec="k") for c in colours]
     for d in discs:
         ax.add_patch(d)
     lines = [ax.plot([], [], color=c, lw=1)[0] for c in colours]
@@ -111,7 +145,7 @@ def animate(
         for i, (d, ln) in enumerate(zip(discs, lines, strict=True)):
             d.center = positions[t, i].tolist()
             ln.set_data(positions[: t + 1, i, 0], positions[: t + 1, i, 1])
-        ax.set_title(f"t = {t * sim.cfg.dt:.2f} s")
+        ax.set_title(f"t = {t * dt:.2f} s")
         return [*discs, *lines]
 
     anim = FuncAnimation(fig, update, frames=frames, blit=False)

@@ -1,0 +1,26 @@
+# Config of `python -m afor_trl.evaluate` (schema: afor_trl/evaluate.py, EvaluateConfig).
+#   python -m afor_trl.evaluate checkpoint=checkpoints/afor_wedge_n3-5-7-9_random_s0.pt n_robots=5
+#   python -m afor_trl.evaluate checkpoint='[a.pt,b.pt,c.pt]' corridor=narrowing
+#   python -m afor_trl.evaluate algo=lf formation=line corridor=bridge
+defaults:
+  - evaluate_schema
+  - _self_
+
+checkpoint: null  # a policy file or best_checkpoint.pt, or a list of them (training seeds)
+algo: null  # lf: the leader-follower heuristic instead of a checkpoint
+formation: null  # circle | wedge | line; default: the checkpoint's first
+corridor: null  # narrowing | bridge | curved | random (test split) | user | a YAML/JSON file
+n_robots: null  # default: the checkpoint's first team size (L&F: 5)
+episodes: 100
+seed: 0  # the episodes' seed (with the cell and the split); the same for every method
+split: test  # or validation
+deltas: [0.5, 0.3, 0.1, 0.03]  # CFI tolerances (m), SPEC §6
+max_steps: null  # default: the checkpoint's env.max_steps
+out: outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}
+plots: true  # trajectories.png (paper Fig. 5 style) and episode.gif
+device: cpu
+threads: 1
+
+hydra:
+  run:
+    dir: ${out}
