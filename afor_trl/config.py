@@ -55,6 +55,7 @@ __all__ = [
 MAX_ROBOTS = 16
 MAX_SEED = 1_000_000
 MAX_TASKS = 64
+RESUME_AUTO = "auto"  # resume=auto: the run directory's own checkpoint, when it has one
 
 
 class ConfigError(ValueError):
@@ -354,7 +355,9 @@ class Config:
     seed: int = 0
     device: str = "cpu"
     threads: int = 1  # torch's intra-op CPU threads for the run
-    resume: str | None = None  # path of a checkpoint to continue from
+    # auto: continue the run directory's checkpoint.pt when there is one (a requeued job goes
+    # on by itself); a path: continue that checkpoint; null: start afresh in an empty directory
+    resume: str | None = RESUME_AUTO
     logger: LoggerKind = LoggerKind.csv
 
     def __post_init__(self) -> None:
@@ -409,7 +412,7 @@ class Config:
                 f"{'no CUDA build' if torch.version.cuda is None else 'no GPU visible'}); "
                 "use device=cpu"
             )
-        if self.resume is not None and not os.path.isfile(self.resume):
+        if self.resume not in (None, RESUME_AUTO) and not os.path.isfile(self.resume):
             raise ValueError(f"resume={self.resume!r}: no such checkpoint file")
         if (
             self.logger is LoggerKind.tensorboard

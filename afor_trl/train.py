@@ -53,7 +53,15 @@ from afor_trl.checkpoint import (
     restore_training_state,
     save_checkpoint,
 )
-from afor_trl.config import Config, ConfigError, Schedule, TrainConfig, config_dir, validate
+from afor_trl.config import (
+    RESUME_AUTO,
+    Config,
+    ConfigError,
+    Schedule,
+    TrainConfig,
+    config_dir,
+    validate,
+)
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import (
     evaluate_cells,
@@ -70,7 +78,9 @@ from envs import REWARD_TERMS, formation_offsets
 __all__ = [
     "add_advantages",
     "expand_done_to_agents",
+    "Interrupted",
     "Task",
+    "TrainingDiverged",
     "main",
     "make_env",
     "make_loss_module",
@@ -95,6 +105,8 @@ LOSS_METRICS = {
 }
 EXIT_BAD_CONFIG = 2  # as argparse: the command line is wrong
 EXIT_INTERRUPTED = 130  # the shell's code for a process ended by Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # ended by SIGTERM (128 + 15), after its checkpoint
+EXIT_DIVERGED = 3  # a loss or gradient turned non-finite
 
 
 def make_scheduler(
@@ -192,6 +204,15 @@ def optimizer_step(
     else:
         (sum(sum(td[key] for key in LOSS_TERMS) for td in loss_td) / len(loss_td)).backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
+    if not torch.isfinite(grad_norm):  # a non-finite loss gives a non-finite gradient too
+        optimizer.zero_grad()
+        terms = [loss_td] if isinstance(loss_td, TensorDictBase) else list(loss_td)
+        bad = sorted({k for td in terms for k in LOSS_TERMS if not torch.isfinite(td[k]).all()})
+        raise TrainingDiverged(
+            f"the gradient norm is {grad_norm.item()}"
+            + (f" (non-finite {', '.join(bad)})" if bad else "")
+            + "; the step was not taken"
+        )
     optimizer.step()
     optimizer.zero_grad()
     return grad_norm
@@ -236,27 +257,52 @@ def loss_inputs(batch: TensorDictBase, loss_module: ClipPPOLoss) -> TensorDictBa
     return batch.select(*dict.fromkeys(key for key in wanted if key in present))
 
 
+class Interrupted(KeyboardInterrupt):
+    """The run stopped on a signal (Ctrl-C, or the SIGTERM a cluster sends before preemption)
+    after writing the checkpoint of its last iteration."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or gradient turned non-finite: the run stops without taking that step, and its
+    checkpoints keep the last good state."""
+
+
 class InterruptFlag:
-    """From construction to :meth:`restore`, the first Ctrl-C (SIGINT) only sets
-    :attr:`requested`, so that the loop can end its iteration and save a consistent checkpoint;
-    a second Ctrl-C interrupts at once. (A KeyboardInterrupt raised inside TorchRL's functional
-    calls can surface as another exception and leave the modules half swapped.) Outside the main
-    thread, where signals cannot be caught, it does nothing."""
+    """From construction to :meth:`restore`, the first Ctrl-C (SIGINT) or SIGTERM (what Slurm
+    sends before preemption or at the time limit) only sets :attr:`requested`, so that the loop
+    can end its iteration and save a consistent checkpoint; a second one of the same signal
+    acts at once. (A KeyboardInterrupt raised inside TorchRL's functional calls can surface as
+    another exception and leave the modules half swapped.) Outside the main thread, where
+    signals cannot be caught, it does nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
 
     def _handle(self, signum: int, frame: object) -> None:
-        self.requested = True
-        signal.signal(signal.SIGINT, self._previous)
-        log.warning("Ctrl-C: stopping after this iteration; Ctrl-C again stops at once, unsaved")
+        self.requested, self.signum = True, signum
+        signal.signal(signum, self._previous[signum])
+        name = signal.Signals(signum).name
+        log.warning(
+            "%s: stopping after this iteration, with a checkpoint; %s again stops at once, unsaved",
+            name,
+            name,
+        )
 
     def restore(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous = {}
 
 
 def approx_kl(loss_td: TensorDictBase) -> torch.Tensor:
@@ -367,6 +413,15 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     config_dict = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    existing = run_dir / CHECKPOINT_NAME
+    if config.resume == RESUME_AUTO:
+        # A requeued job (the same command, the same run directory) goes on by itself.
+        config.resume = str(existing) if existing.is_file() else None
+    elif config.resume is None and existing.is_file():
+        raise ConfigError(
+            f"{run_dir} already holds the checkpoint of a run; resume=auto continues it, "
+            "another hydra.run.dir starts afresh (nothing was overwritten)"
+        )
     device = torch.device(config.device)
     tc = config.train
     threads = torch.get_num_threads()
@@ -406,6 +461,7 @@ def _train(
 
     # Collection: frames_per_batch team-steps per iteration, shared equally by the tasks.
     iteration, frames = (checkpoint["iteration"], checkpoint["frames"]) if checkpoint else (0, 0)
+    start_iteration = iteration
     share = len(tasks)
     task_frames = tc.frames_per_batch // share
     minibatches = tc.frames_per_batch // tc.minibatch_size
@@ -497,12 +553,21 @@ def _train(
                     if loss_logs and _task_mean([approx_kl(td) for td in loss_tds]) > kl_stop:
                         stopped = True
                         break
-                    grad_norm = optimizer_step(
-                        loss_tds[0] if share == 1 else loss_tds,
-                        loss_module,
-                        optimizer,
-                        tc.max_grad_norm,
-                    )
+                    try:
+                        grad_norm = optimizer_step(
+                            loss_tds[0] if share == 1 else loss_tds,
+                            loss_module,
+                            optimizer,
+                            tc.max_grad_norm,
+                        )
+                    except TrainingDiverged as err:
+                        kept = f"{checkpoint_path} keeps the last saved iteration"
+                        if not checkpoint_path.is_file():
+                            kept = "no checkpoint was saved yet"
+                        raise TrainingDiverged(
+                            f"iteration {iteration + 1}: {err}. Stopped; {kept}. Lower "
+                            "train.lr or train.max_grad_norm, or check the reward weights."
+                        ) from None
                     logged = [td.select(*LOSS_METRICS).detach() for td in loss_tds]
                     if share > 1:  # per-robot entries (explained variance) differ in size
                         logged = TensorDict(
@@ -616,13 +681,14 @@ def _train(
                     log.info("iteration %d: best evaluation so far, in %s", iteration, best_path)
             if interrupt.requested:
                 log.warning(
-                    "interrupted; %s holds iteration %d (%d frames): continue with resume=%s",
+                    "interrupted; %s holds iteration %d (%d frames): the same command (same "
+                    "run directory) continues it, or resume=%s",
                     checkpoint_path,
                     iteration,
                     frames,
                     checkpoint_path,
                 )
-                raise KeyboardInterrupt
+                raise Interrupted(interrupt.signum)
             tick = time.perf_counter()
         finished = True
     finally:
@@ -633,7 +699,8 @@ def _train(
         if run_log.history:
             run_log.plot()
         run_log.close()
-    if finished and tc.test_episodes and best_path.is_file():
+    already_tested = iteration == start_iteration and (run_dir / TEST_METRICS_NAME).is_file()
+    if finished and tc.test_episodes and best_path.is_file() and not already_tested:
         run_test(config, actor, best_path, run_dir)
     return row
 
@@ -674,14 +741,18 @@ def _task_mean(values: list) -> float:
 @hydra.main(config_path=str(config_dir()), config_name="config", version_base=None)
 def main(cfg: DictConfig) -> None:
     """``python -m afor_trl.train [overrides]``; outputs in Hydra's run directory. A bad
-    config value exits with status 2 and its message, Ctrl-C with 130 after the checkpoint."""
+    config value exits with status 2 and its message, a non-finite loss with 3, Ctrl-C with
+    130 and SIGTERM with 143, each after the checkpoint of its last iteration."""
     try:
         train(cfg, HydraConfig.get().runtime.output_dir)
     except ConfigError as err:
         log.error("%s", err)
         sys.exit(EXIT_BAD_CONFIG)
-    except KeyboardInterrupt:
-        sys.exit(EXIT_INTERRUPTED)
+    except TrainingDiverged as err:
+        log.error("%s", err)
+        sys.exit(EXIT_DIVERGED)
+    except KeyboardInterrupt as err:
+        sys.exit(128 + getattr(err, "signum", signal.SIGINT))
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@
 #   python -m afor_trl.train corridor=narrowing n_robots=5  # the authors' single task
 #   python -m afor_trl.train -m formation=circle,wedge,line seed=0,1
 #   python -m afor_trl.train resume=outputs/<run>/checkpoint.pt <the run's own overrides>
+#   python -m afor_trl.train hydra.run.dir=outputs/slurm/${oc.env:SLURM_JOB_ID}  # requeue-safe
 defaults:
   - config_schema
   - formation: wedge
@@ -19,7 +20,10 @@ defaults:
 n_robots: [3, 5, 7, 9]
 seed: 0
 device: cpu  # or cuda, cuda:1; refused at start when CUDA is not available
-resume: null  # path of a checkpoint.pt: continues that run exactly (same overrides needed)
+# auto: continue this run directory's checkpoint.pt when it has one, so that a requeued job
+# (the same command and hydra.run.dir) goes on by itself; a path: continue that checkpoint
+# exactly (same overrides needed); null: start afresh, refused where a checkpoint would be lost
+resume: auto
 logger: csv  # csv | tensorboard | none
 
 # Simulator options (envs.scenario.ScenarioConfig); the reward weights come from algo.reward.

@@ -43,7 +43,7 @@ def test_default_config_is_afor_wedge_over_team_sizes_on_random_corridors():
     assert config.algo.reward == RewardConfig()  # AFOR's weights are the simulator's defaults
     assert config.train.schedule is Schedule.linear
     assert config.logger is LoggerKind.csv
-    assert config.resume is None
+    assert config.resume == "auto"
 
 
 def test_env_options_are_the_simulators():

@@ -385,6 +385,84 @@ def test_cli_ctrl_c_writes_a_usable_checkpoint(tmp_path):
     assert f"resume={run_dir / 'checkpoint.pt'}" in stderr + (run_dir / "train.log").read_text()
 
 
+def test_cli_sigterm_checkpoints_and_the_same_command_goes_on(tmp_path):
+    """What a cluster does at preemption: SIGTERM, then (requeued) the same command again."""
+    run_dir = tmp_path / "run"
+    overrides = [*SMOKE, "train.total_frames=6000", "train.checkpoint_every=1000"]
+    command = cli(
+        *overrides, "train.eval_every=0", "train.test_episodes=0", f"hydra.run.dir={run_dir}"
+    )
+    proc = subprocess.Popen(
+        command,
+        cwd=tmp_path,
+        env=cli_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 2:
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, stderr[-3000:]
+    logged = stdout + stderr + (run_dir / "train.log").read_text()
+    assert "SIGTERM: stopping after this iteration" in logged and "Traceback" not in stderr
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    stopped_at = state["iteration"]
+    assert 2 <= stopped_at < 15 and stopped_at == len(read_metrics(run_dir))
+    # The requeued job: the same command, nothing added; it finds its checkpoint and goes on.
+    again = subprocess.run(
+        command, cwd=tmp_path, env=cli_env(), capture_output=True, text=True, timeout=120
+    )
+    assert again.returncode == 0, again.stderr[-3000:]
+    logged = again.stdout + again.stderr + (run_dir / "train.log").read_text()
+    assert f"resumed {run_dir / 'checkpoint.pt'} at iteration {stopped_at}" in logged
+    assert [int(r["iteration"]) for r in read_metrics(run_dir)] == list(range(1, 16))
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["iteration"] == 15
+
+
+def test_a_run_directory_with_a_checkpoint_is_never_overwritten(smoke_run, tmp_path):
+    run_dir = tmp_path / "copy"
+    run_dir.mkdir()
+    (run_dir / "checkpoint.pt").write_bytes((smoke_run[0] / "checkpoint.pt").read_bytes())
+    before = (run_dir / "checkpoint.pt").read_bytes()
+    with pytest.raises(ConfigError, match="already holds the checkpoint of a run; resume=auto"):
+        train(compose_config([*SMOKE, "resume=null"]), run_dir)
+    # resume=auto (the default) on a finished run: nothing to train, the checkpoint untouched.
+    train(compose_config(SMOKE), run_dir)
+    assert (run_dir / "checkpoint.pt").read_bytes() == before
+
+
+def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    real, calls = afor_trl.train.optimizer_step, []
+
+    def poisoned(loss_td, *args):
+        calls.append(1)
+        if len(calls) == 11:  # in iteration 2 (8 steps per iteration)
+            loss_td.set("loss_objective", loss_td["loss_objective"] * float("nan"))
+        return real(loss_td, *args)
+
+    monkeypatch.setattr(afor_trl.train, "optimizer_step", poisoned)
+    with pytest.raises(
+        afor_trl.train.TrainingDiverged, match="iteration 2: the gradient norm is nan"
+    ) as info:
+        train(
+            compose_config([*SMOKE, "train.total_frames=1600", "train.test_episodes=0"]), tmp_path
+        )
+    assert "non-finite loss_objective" in str(info.value) and "keeps the last saved" in str(
+        info.value
+    )
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert state["iteration"] == 1
+    assert all(torch.isfinite(v).all() for v in state["actor"].values())
+
+
 def test_target_kl_ends_the_epochs_early_and_none_runs_them_all(smoke_run, tmp_path):
     full = read_metrics(smoke_run[0])
     assert [int(r["optim/updates"]) for r in full] == [8, 8]  # 2 epochs × 4 minibatches

@@ -16,3 +16,6 @@ gpus_per_node: 1
 mem_gb: 32
 partition: null  # your cluster's partition
 array_parallelism: 32  # jobs of the sweep running at once
+# Requeues after a timeout or preemption; each job continues its own run directory's
+# checkpoint (resume=auto), having checkpointed on Slurm's SIGTERM.
+max_num_timeout: 3
