@@ -29,9 +29,18 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
+from torch import Tensor
 
+from afor_trl.files import FILE, load_corridor_file, load_formation_file
 from afor_trl.modules import AGGREGATIONS
-from envs import CORRIDORS, FORMATIONS, RandomCorridorConfig, RewardConfig
+from envs import (
+    CORRIDORS,
+    FORMATIONS,
+    Corridor,
+    RandomCorridorConfig,
+    RewardConfig,
+    formation_offsets,
+)
 from envs.scenario import ScenarioConfig
 
 __all__ = [
@@ -95,23 +104,46 @@ def _positive(value: float, name: str) -> None:
 @dataclass
 class FormationConfig:
     """``formation/``: the team's template (SPEC §3), or a list of templates that one policy
-    trains on together (``formation=all``, or ``formation.name=[circle,line]``)."""
+    trains on together (``formation=all``, or ``formation.name=[circle,line]``), or a file of
+    offsets (``formation=file formation.path=PATH``, :mod:`afor_trl.files`)."""
 
-    name: Any = "wedge"  # a name of envs.FORMATIONS, or a list of them
+    name: Any = "wedge"  # a name of envs.FORMATIONS, or a list of them, or "file"
+    path: str | None = None  # name=file: a YAML/JSON file with `offsets` (afor_trl.files)
 
     def __post_init__(self) -> None:
         names = list(self.name) if isinstance(self.name, list | tuple) else [self.name]
         if not names or len(set(names)) != len(names):
             raise ValueError(f"name must be a formation or a list of distinct ones, got {names}")
         for name in names:
-            if name not in FORMATIONS:
-                raise ValueError(f"name must be one of {sorted(FORMATIONS)}, got {name!r}")
+            if name not in FORMATIONS and name != FILE:
+                raise ValueError(
+                    f"name must be one of {sorted(FORMATIONS)} or {FILE!r}, got {name!r}"
+                )
+        if FILE in names:
+            if len(names) > 1:
+                raise ValueError(f"name={FILE} is one formation; it cannot be in a list")
+            if self.path is None:
+                raise ValueError(f"name={FILE} needs path=PATH, a YAML or JSON file of offsets")
+            load_formation_file(self.path)  # its own checks, naming the file
+        elif self.path is not None:
+            raise ValueError(f"path is for name={FILE} only, got name={self.name!r}")
         self.name = names[0] if len(names) == 1 else names
 
     @property
     def names(self) -> tuple[str, ...]:
         """The formations of the run, in order."""
         return tuple(self.name) if isinstance(self.name, list) else (self.name,)
+
+    def template(self, name: str, n_robots: int) -> Tensor:
+        """The offsets ``[n, 2]`` of formation ``name`` (``"file"``: this config's file)."""
+        if name != FILE:
+            return formation_offsets(name, n_robots)
+        offsets = load_formation_file(self.path)
+        if len(offsets) != n_robots:
+            raise ValueError(
+                f"the formation file {self.path!r} has {len(offsets)} robots, not {n_robots}"
+            )
+        return offsets
 
 
 # The fields of CorridorConfig that are the distribution of `random` (RandomCorridorConfig).
@@ -136,14 +168,27 @@ class CorridorConfig:
     bend: float | None = None
     vertices: int | None = None
     difficulty: float | None = None
+    path: str | None = None  # name=file: a YAML/JSON corridor file (afor_trl.files)
 
     def __post_init__(self) -> None:
-        if self.name not in CORRIDORS:
-            raise ValueError(f"name must be one of {sorted(CORRIDORS)}, got {self.name!r}")
+        if self.name not in CORRIDORS and self.name != FILE:
+            raise ValueError(
+                f"name must be one of {sorted(CORRIDORS)} or {FILE!r}, got {self.name!r}"
+            )
+        if self.name == FILE:
+            if self.path is None:
+                raise ValueError(f"name={FILE} needs path=PATH, a YAML or JSON corridor file")
+            load_corridor_file(self.path)  # its own checks, naming the file
+        elif self.path is not None:
+            raise ValueError(f"path is for name={FILE} only, got name={self.name!r}")
         # A fixed preset ignores them (a random run's stored config evaluated with
         # corridor.name=curved keeps its distribution's keys).
         if self.name == "random":
             self.params()  # RandomCorridorConfig's own checks
+
+    def build(self) -> str | Corridor:
+        """What the simulator takes: the preset's name, or the file's :class:`Corridor`."""
+        return load_corridor_file(self.path) if self.name == FILE else self.name
 
     def params(self) -> RandomCorridorConfig | None:
         """The distribution of ``random`` (unset fields: the simulator's defaults); ``None``
@@ -372,6 +417,13 @@ class Config:
                     f"n_robots must be integers in [2, {MAX_ROBOTS}], got {n!r} in {sizes}"
                 )
         self.n_robots = sizes[0] if len(sizes) == 1 else sizes
+        if self.formation.name == FILE:
+            count = len(load_formation_file(self.formation.path))
+            if sizes != [count]:
+                raise ValueError(
+                    f"the formation file {self.formation.path!r} has {count} robots: "
+                    f"n_robots must be {count}, got {self.n_robots}"
+                )
         if not 0 <= self.seed < MAX_SEED:
             raise ValueError(
                 f"seed must be in [0, {MAX_SEED}) (the validation and test splits' seeds lie "

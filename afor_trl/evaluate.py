@@ -54,7 +54,14 @@ from afor_trl.config import (
     validate,
 )
 from afor_trl.env import CorridorFormationEnv
-from afor_trl.evaluation import SPLITS, USER, make_env, split_seed
+from afor_trl.evaluation import SPLITS, USER, formation_arg, make_env, split_seed
+from afor_trl.files import (
+    FILE,
+    FileSpecError,
+    is_file_spec,
+    load_corridor_file,
+    load_formation_file,
+)
 from afor_trl.metrics import (
     CFI_DELTAS,
     Episodes,
@@ -64,7 +71,7 @@ from afor_trl.metrics import (
     template_width,
 )
 from afor_trl.modules import make_afor_actor_critic
-from envs import CORRIDORS, FORMATIONS, Corridor
+from envs import CORRIDORS, FORMATIONS
 from envs.heuristics import LeaderFollower
 
 __all__ = [
@@ -76,6 +83,7 @@ __all__ = [
     "episode_seed",
     "evaluate_method",
     "load_corridor_file",
+    "load_formation_file",
     "load_method",
     "draw_episode",
     "plot_trajectories",
@@ -128,17 +136,22 @@ class EvaluateConfig:
         for p in paths:
             if not Path(p).is_file():
                 raise ValueError(f"checkpoint {p!r}: no such file")
-        if self.formation is not None and self.formation not in FORMATIONS:
-            raise ValueError(
-                f"formation must be one of {sorted(FORMATIONS)}, got {self.formation!r}"
-            )
-        if self.corridor is not None and not (
-            self.corridor in CORRIDORS or self.corridor == USER or Path(self.corridor).is_file()
-        ):
-            raise ValueError(
-                f"corridor must be one of {sorted([*CORRIDORS, USER])} or a corridor file, "
-                f"got {self.corridor!r} (no such file)"
-            )
+        if self.formation is not None:
+            if is_file_spec(self.formation):
+                load_formation_file(self.formation)  # its own checks, naming the file
+            elif self.formation not in FORMATIONS:
+                raise ValueError(
+                    f"formation must be one of {sorted(FORMATIONS)} or a YAML/JSON formation "
+                    f"file, got {self.formation!r}"
+                )
+        if self.corridor is not None:
+            if is_file_spec(self.corridor):
+                load_corridor_file(self.corridor)
+            elif self.corridor not in (*CORRIDORS, USER):
+                raise ValueError(
+                    f"corridor must be one of {sorted([*CORRIDORS, USER])} or a YAML/JSON "
+                    f"corridor file, got {self.corridor!r}"
+                )
         if self.n_robots is not None and not 2 <= self.n_robots <= MAX_ROBOTS:
             raise ValueError(f"n_robots must be in [2, {MAX_ROBOTS}], got {self.n_robots}")
         if self.episodes < 1:
@@ -232,46 +245,11 @@ def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
 
 def lf_method(formation: str, n_robots: int, device: str = "cpu") -> Method:
     """L&F with the default config's simulator options (those the policies train with)."""
+    base = "wedge" if is_file_spec(formation) else formation  # a file: passed to the env
     config = validate(
-        compose_config([f"formation={formation}", f"n_robots={n_robots}", f"device={device}"])
+        compose_config([f"formation={base}", f"n_robots={n_robots}", f"device={device}"])
     )
     return Method("lf", config, [], [], [])
-
-
-def load_corridor_file(path: str | Path) -> Corridor:
-    """A corridor from a YAML or JSON file: ``centreline`` (a list of ``[x, y]``, travel from
-    the first point to the last), ``widths`` (one free width per point, or one number; repeat
-    a point with a new width for a step) and optionally ``world`` (``[x0, x1, y0, y1]``, by
-    default the centreline's box grown by 2 m)::
-
-        centreline: [[0, -2], [0, -0.5], [0.4, 0.5], [0, 2]]
-        widths: [1.8, 1.0, 1.0, 1.8]
-
-    Raises:
-        ConfigError: a missing key or a value the corridor cannot be built from.
-    """
-    try:
-        spec = OmegaConf.to_container(OmegaConf.load(path))
-    except Exception as err:  # noqa: BLE001 - yaml and json parse errors alike
-        raise ConfigError(f"corridor file {str(path)!r} is not YAML or JSON: {err}") from None
-    if not isinstance(spec, dict) or not {"centreline", "widths"} <= spec.keys():
-        raise ConfigError(f"corridor file {str(path)!r} needs the keys centreline and widths")
-    unknown = spec.keys() - {"centreline", "widths", "world"}
-    if unknown:
-        raise ConfigError(f"corridor file {str(path)!r}: unknown keys {sorted(unknown)}")
-    try:
-        centreline = torch.tensor(spec["centreline"], dtype=torch.float32)
-        widths = torch.tensor(spec["widths"], dtype=torch.float32)
-        if "world" in spec:
-            world = tuple(float(v) for v in spec["world"])
-        else:
-            lo, hi = centreline.min(0).values - 2.0, centreline.max(0).values + 2.0
-            world = (lo[0].item(), hi[0].item(), lo[1].item(), hi[1].item())
-        if len(world) != 4:
-            raise ValueError(f"world must be [x0, x1, y0, y1], got {list(world)}")
-        return Corridor.from_centreline(centreline, widths, world=world)
-    except (ValueError, TypeError, RuntimeError) as err:
-        raise ConfigError(f"corridor file {str(path)!r}: {err}") from None
 
 
 def episode_seed(split: str, seed: int, corridor: str, n_robots: int) -> int:
@@ -282,14 +260,15 @@ def episode_seed(split: str, seed: int, corridor: str, n_robots: int) -> int:
 
 
 def _env(method: Method, formation: str, corridor: str, n: int, episodes: int, seed: int):
-    where = corridor if corridor in CORRIDORS or corridor == USER else load_corridor_file(corridor)
     try:
         return make_env(
-            method.config, episodes, seed, formation=formation, n_robots=n, corridor=where
+            method.config, episodes, seed, formation=formation, n_robots=n, corridor=corridor
         )
+    except FileSpecError as err:
+        raise ConfigError(str(err)) from None
     except ValueError as err:
         raise ConfigError(
-            f"cannot set up {n} robots in a {formation} on corridor {corridor!r}: {err}"
+            f"cannot set up {n} robots in formation {formation!r} on corridor {corridor!r}: {err}"
         ) from None
 
 
@@ -474,7 +453,9 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     the row of ``metrics.json``."""
     torch.set_num_threads(cfg.threads)
     if cfg.algo == "lf":
-        method = lf_method(cfg.formation or "wedge", cfg.n_robots or 5, cfg.device)
+        formation = cfg.formation or "wedge"
+        n = len(load_formation_file(formation)) if is_file_spec(formation) else cfg.n_robots or 5
+        method = lf_method(formation, n, cfg.device)
         corridor = cfg.corridor or "narrowing"
     else:
         method = load_method(cfg.checkpoints, cfg.device)
@@ -484,6 +465,11 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     config = method.config
     formation = cfg.formation or config.formation.names[0]
     n = cfg.n_robots or config.team_sizes[0]
+    if is_file_spec(formation) or formation == FILE:
+        count = len(formation_arg(config, formation))
+        if cfg.n_robots not in (None, count):
+            raise ConfigError(f"the formation {formation!r} has {count} robots, not {cfg.n_robots}")
+        n = count
     if (
         method.actors
         and formation not in config.formation.names

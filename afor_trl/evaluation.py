@@ -23,10 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from afor_trl.config import MAX_SEED, MAX_TASKS, Config
 from afor_trl.env import CorridorFormationEnv
+from afor_trl.files import FILE, is_file_spec, load_corridor_file, load_formation_file
 from afor_trl.metrics import evaluate
 from envs import Corridor, formation_offsets
 
@@ -34,6 +35,8 @@ __all__ = [
     "SPLITS",
     "TEST_PRESETS",
     "evaluate_cells",
+    "formation_arg",
+    "formation_template",
     "make_env",
     "split_seed",
     "test_cells",
@@ -70,6 +73,22 @@ def user_corridor() -> Corridor:
     return Corridor.from_centreline(centreline, widths, world=(-3.0, 3.0, -5.0, 5.0))
 
 
+def formation_arg(config: Config, formation: str | None) -> str | Tensor:
+    """What the simulator takes for ``formation``: a name of ``envs.FORMATIONS``, or the
+    offsets of ``"file"`` (the config's formation file) or of a formation file's path."""
+    formation = config.formation.names[0] if formation is None else formation
+    if formation == FILE:
+        return load_formation_file(config.formation.path)
+    if is_file_spec(formation):
+        return load_formation_file(formation)
+    return formation
+
+
+def formation_template(config: Config, formation: str, n_robots: int) -> Tensor:
+    """The template offsets ``[n, 2]`` of ``formation`` (as :func:`formation_arg`)."""
+    return formation_offsets(formation_arg(config, formation), n_robots)
+
+
 def make_env(
     config: Config,
     num_envs: int,
@@ -83,16 +102,24 @@ def make_env(
     ``num_envs`` sub-envs seeded with ``seed``. ``formation``, ``n_robots`` and ``corridor``
     default to the config's (its first formation and team size); a ``"random"`` corridor
     draws from the config's distribution when the run trained on ``random``, else from the
-    simulator's default one."""
+    simulator's default one. ``corridor`` may also be ``"user"`` (:func:`user_corridor`),
+    ``"file"`` (the config's corridor file) or a corridor file's path, and ``formation`` a
+    formation file's path (:mod:`afor_trl.files`)."""
     corridor = config.corridor.name if corridor is None else corridor
     params = None
     if corridor == "random":
         params = config.corridor.params()
+    elif corridor == USER:
+        corridor = user_corridor()
+    elif corridor == FILE:
+        corridor = config.corridor.build()
+    elif is_file_spec(corridor):
+        corridor = load_corridor_file(corridor)
     return CorridorFormationEnv(
         num_envs=num_envs,
         n_robots=config.team_sizes[0] if n_robots is None else n_robots,
-        formation=config.formation.names[0] if formation is None else formation,
-        corridor=user_corridor() if corridor == USER else corridor,
+        formation=formation_arg(config, formation),
+        corridor=corridor,
         device=config.device,
         seed=seed,
         corridor_params=params,
@@ -131,7 +158,7 @@ def evaluate_cells(
     for k, (corridor, formation, n) in enumerate(cells):
         seed = split_seed(split, config.seed, k % MAX_TASKS)
         env = make_env(config, episodes, seed, formation=formation, n_robots=n, corridor=corridor)
-        offsets = formation_offsets(formation, n).to(env.device)
+        offsets = formation_template(config, formation, n).to(env.device)
         metrics = evaluate(env, actor, max_steps, torch.cdist(offsets, offsets), seed)
         rows.append(
             {

@@ -65,6 +65,7 @@ from afor_trl.config import (
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import (
     evaluate_cells,
+    formation_template,
     make_env,
     split_seed,
     test_cells,
@@ -73,7 +74,7 @@ from afor_trl.evaluation import (
 from afor_trl.metrics import SuccessTracker, evaluate
 from afor_trl.modules import make_afor_actor_critic, shared_trunk_of, single_pass_loss_networks
 from afor_trl.run_log import RunLog
-from envs import REWARD_TERMS, formation_offsets
+from envs import REWARD_TERMS
 
 __all__ = [
     "add_advantages",
@@ -352,7 +353,7 @@ def make_tasks(config: Config) -> list[Task]:
     share = len(config.tasks)
     for k, (formation, n) in enumerate(config.tasks):
         eval_seed = split_seed("validation", config.seed, k)
-        offsets = formation_offsets(formation, n).to(config.device)
+        offsets = formation_template(config, formation, n).to(config.device)
         tasks.append(
             Task(
                 formation=formation,
@@ -444,7 +445,10 @@ def _train(
     checkpoint = load_checkpoint(config.resume, device) if config.resume else None
 
     # Environments: per task, the training batch and a separate one for validation.
-    tasks = make_tasks(config)
+    try:
+        tasks = make_tasks(config)
+    except ValueError as err:  # e.g. a corridor file too narrow or too small for the team
+        raise ConfigError(f"cannot build the run's envs: {err}") from None
     env = tasks[0].env
     observation_dim = env.observation_spec["agents", "observation"].shape[-1]
     if checkpoint is not None:

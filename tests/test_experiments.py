@@ -32,6 +32,7 @@ from afor_trl.evaluate import run as evaluate_run
 from afor_trl.evaluation import make_env
 from afor_trl.experiments import ExperimentsConfig, claims
 from afor_trl.experiments import run as experiments_run
+from afor_trl.files import FileSpecError
 from afor_trl.metrics import (
     bootstrap_ci,
     cfi,
@@ -428,10 +429,10 @@ def test_evaluate_refuses_bad_requests_before_any_rollout(tmp_path):
         )
     bad = tmp_path / "bad.yaml"
     bad.write_text("centreline: [[0, -2], [0, 2]]\n")
-    with pytest.raises(ConfigError, match="needs the keys"):
+    with pytest.raises(FileSpecError, match="needs the keys"):
         load_corridor_file(bad)
     bad.write_text("centreline: [[0, -2], [0, 2]]\nwidths: [1, 2, 3]\n")
-    with pytest.raises(ConfigError, match="widths"):
+    with pytest.raises(FileSpecError, match="widths"):
         load_corridor_file(bad)
 
 
