@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import struct
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -207,7 +208,7 @@ def load_checkpoint(path: str | Path, device: torch.device | str) -> dict[str, A
     """
     try:
         state = torch.load(path, map_location=device, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as err:
+    except (RuntimeError, EOFError, ValueError, struct.error, pickle.UnpicklingError) as err:
         raise ConfigError(f"resume={str(path)!r} is not a readable checkpoint: {err}") from None
     version = state.get("format_version") if isinstance(state, dict) else None
     if version not in READABLE_FORMAT_VERSIONS:

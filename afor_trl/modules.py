@@ -88,6 +88,14 @@ def radius_graph(positions: Tensor, comm_radius: float) -> Tensor:
     return within & not_self
 
 
+def _with_diagonal(matrix: Tensor, diagonal: Tensor) -> Tensor:
+    """``matrix`` ``[..., n, n]`` with its diagonal replaced by ``diagonal`` ``[..., n]``,
+    without in-place writes (``torch.export`` and the ONNX exporter need functional graphs)."""
+    n = matrix.shape[-1]
+    eye = torch.eye(n, dtype=torch.bool, device=matrix.device)
+    return torch.where(eye, diagonal.unsqueeze(-1), matrix)
+
+
 class AFORMessagePassing(nn.Module):
     """One round of message passing over the radius graph of the robot positions.
 
@@ -175,7 +183,8 @@ class AFORMessagePassing(nn.Module):
             if self.aggregation == "afor_mean" or self.normalize_by_degree:
                 scale = degree.clamp_min(1.0)
                 mixing, diagonal = adjacency / scale, diagonal / scale.squeeze(-1)
-            mixing.diagonal(dim1=-2, dim2=-1).copy_(-diagonal)
+            # Functional (no in-place copy), so that torch.export and ONNX take it.
+            mixing = _with_diagonal(mixing, -diagonal)
             return self.weight(torch.cat([z, mixing @ z], dim=-1))
         if self.message is None:
             # z_i + s_i Σ_j A_ij (z_j − z_i) = (M z)_i with M = I + s (A − diag(deg)), s the
@@ -187,7 +196,8 @@ class AFORMessagePassing(nn.Module):
                 # Dividing by max(deg, 1) leaves isolated robots (deg = 0) at h_i = W z_i.
                 scale = degree.clamp_min(1.0)
                 mixing, diagonal = adjacency / scale, diagonal / scale.squeeze(-1)
-            mixing.diagonal(dim1=-2, dim2=-1).copy_(1.0 - diagonal)
+            # Functional (no in-place copy), so that torch.export and ONNX take it.
+            mixing = _with_diagonal(mixing, 1.0 - diagonal)
             return self.weight(mixing @ z)
         # Σ_j A_ij MLP(z_j − z_i) with MLP = L2 ∘ ReLU ∘ L1: L1 is affine, so its pairwise
         # input is W1 z_j − W1 z_i + b1 (one product per robot, not per pair), and L2 is

@@ -1,0 +1,304 @@
+"""Export a trained policy for robots: ONNX (``onnxruntime``, no torch needed) and ``torch.export``.
+
+    python -m afor_trl.export checkpoints/afor_wedge_n3-5-7-9_random_s0.pt --out exported/wedge
+
+Writes to ``--out``:
+
+- ``policy.onnx``: ``action = policy(observation, position)``, the deterministic action (the
+  mode of the trained Gaussian, squashed into the action bounds) of every robot of a batch of
+  teams, with the radius graph inside; the batch and the team size are dynamic;
+- ``policy.pt2``: the same program for ``torch.export.load(path).module()(observation,
+  position)``;
+- ``policy.json``: what goes in and out (shapes, units, frames, each observation feature and
+  how to compute it), the limits the simulator applied, the formation templates, the
+  communication radius, the control period, and the check below.
+
+Before writing the files are checked against the TensorDict policy on observations of real
+episodes (each of the checkpoint's team sizes, a test-split random corridor): the export
+fails if any action differs by more than ``--tolerance``. ``docs/deployment.md`` shows how a
+ROS 2 node would call it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from afor_trl.checkpoint import load_policy
+from afor_trl.config import ConfigError, config_with_overrides, validate
+from afor_trl.evaluation import formation_template, make_env, split_seed
+from afor_trl.modules import AFORNetwork, make_afor_actor_critic
+from envs import FEATURES
+
+__all__ = ["ExportedPolicy", "export_policy", "main"]
+
+FEATURE_DOCS = {
+    "position": ("m", "world", "the robot's position p_i"),
+    "velocity": ("m/s", "world", "the robot's current velocity q_i"),
+    "goal": ("m", "world", "the robot's goal g_i (its template slot at the goal)"),
+    "goal_relative": ("m", "world", "g_i − p_i"),
+    "wall_distance": ("m", "-", "distance from the robot's centre to the nearest wall point"),
+    "wall_vector": ("m", "world", "vector from the robot's centre to the nearest wall point"),
+    "waypoint_direction": (
+        "-",
+        "world",
+        "unit vector to the robot's current waypoint: the nearest point of the next "
+        "centreline vertex's cross-section kept radius + gate_margin inside the walls "
+        "(waypoints=gate), or the vertex itself (waypoints=point); after the exit, its goal",
+    ),
+    "slot_offset": ("m", "team", "the robot's offset in the formation template"),
+    "teammate_vector": ("m", "world", "vector to the nearest teammate's centre"),
+    "in_corridor": ("-", "-", "1 between the corridor's entry and exit, else 0"),
+    "rays": (
+        "m",
+        "world",
+        "range to the nearest wall along n_rays directions at angles 2πk/n_rays from +y "
+        "towards +x (k = 0 points along +y), capped at ray_range",
+    ),
+}
+
+
+class ExportedPolicy(nn.Module):
+    """The deterministic action of a trained actor from plain tensors.
+
+    ``forward(observation [B, n, F], position [B, n, 2]) -> action [B, n, 2]``: the trunk and
+    head of the actor (radius graph of ``position`` inside), then the TanhNormal's
+    deterministic sample, ``low + (high − low)·(tanh(loc) + 1)/2``.
+    """
+
+    def __init__(self, network: AFORNetwork, low: Tensor, high: Tensor) -> None:
+        super().__init__()
+        self.network = network
+        self.register_buffer("low", low.detach().clone())
+        self.register_buffer("high", high.detach().clone())
+
+    def forward(self, observation: Tensor, position: Tensor) -> Tensor:
+        loc, _ = self.network(observation, position)
+        return self.low + (self.high - self.low) * (torch.tanh(loc) + 1) / 2
+
+
+def _network(actor: nn.Module) -> AFORNetwork:
+    module = actor.module[0].module
+    if not isinstance(module, AFORNetwork):
+        raise ConfigError(
+            "only actors with their own trunk (model.shared_trunk=false, the default) export"
+        )
+    return module
+
+
+@torch.no_grad()
+def _episodes(config, actor, n: int, episodes: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Observations, positions and the TensorDict policy's actions along ``episodes``
+    test-split episodes with ``n`` robots: ``[E·T, n, ·]`` each."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    env = make_env(config, episodes, split_seed("test", config.seed, 63), n_robots=n)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(config.env.max_steps, actor, break_when_any_done=False)
+    agents = rollout["agents"]
+    flat = (-1, n)
+    return (
+        agents["observation"].reshape(*flat, agents["observation"].shape[-1]),
+        agents["position"].reshape(*flat, 2),
+        agents["action"].reshape(*flat, 2),
+    )
+
+
+def export_policy(
+    checkpoint: str | Path,
+    out: str | Path,
+    *,
+    episodes: int = 4,
+    tolerance: float = 1e-4,
+    onnx: bool | None = None,
+) -> dict[str, Any]:
+    """Exports the policy of ``checkpoint`` to ``out`` (module docstring); returns the
+    description written to ``policy.json``.
+
+    Args:
+        checkpoint: a policy file or a training checkpoint.
+        out: the folder to write.
+        episodes: test-split episodes per team size for the check.
+        tolerance: the largest action difference (m/s) the check accepts.
+        onnx: write ``policy.onnx`` (needs ``pip install afor_trl[export]``); ``None``: when
+            the exporter is installed.
+
+    Raises:
+        ConfigError: not a policy, a shared-trunk actor, ONNX asked for but not installed, or
+            an export whose actions differ from the policy's.
+    """
+    state = load_policy(checkpoint, "cpu")
+    config = validate(config_with_overrides(state["config"], ["device=cpu"]))
+    has_onnx = all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "onnxruntime"))
+    if onnx and not has_onnx:
+        raise ConfigError(
+            "ONNX export needs onnx, onnxscript and onnxruntime: pip install -e '.[export]'"
+        )
+    onnx = has_onnx if onnx is None else onnx
+    env = make_env(config, 1, 0)
+    actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+    actor.load_state_dict(state["actor"])
+    actor.eval()
+    bounds = env.full_action_spec[env.action_key].space
+    exported = ExportedPolicy(_network(actor), bounds.low[0, 0], bounds.high[0, 0]).eval()
+
+    sizes = list(config.team_sizes)
+    samples = {n: _episodes(config, actor, n, episodes) for n in sizes}
+    obs, pos, _ = samples[sizes[0]]
+    batch = torch.export.Dim("batch", min=1, max=1 << 20)
+    team = torch.export.Dim("n_robots", min=2, max=64)
+    dynamic = {"observation": {0: batch, 1: team}, "position": {0: batch, 1: team}}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    program = torch.export.export(exported, (obs[:2], pos[:2]), dynamic_shapes=dynamic)
+    torch.export.save(program, out / "policy.pt2")
+    files = {"pt2": "policy.pt2"}
+    if onnx:
+        onnx_program = torch.onnx.export(
+            exported,
+            (obs[:2], pos[:2]),
+            dynamo=True,
+            input_names=["observation", "position"],
+            output_names=["action"],
+            dynamic_shapes=dynamic,
+        )
+        onnx_program.save(str(out / "policy.onnx"))
+        files["onnx"] = "policy.onnx"
+
+    # The check: every artefact against the TensorDict policy, on every team size.
+    check = {"episodes_per_size": episodes, "team_sizes": sizes, "max_abs_diff": {}}
+    loaded = torch.export.load(out / "policy.pt2").module()
+    session = None
+    if onnx:
+        import onnxruntime
+
+        session = onnxruntime.InferenceSession(str(out / "policy.onnx"))
+    for n, (o, p, a) in samples.items():
+        with torch.no_grad():
+            diffs = {"pt2": (loaded(o, p) - a).abs().max().item()}
+        if session is not None:
+            got = session.run(None, {"observation": o.numpy(), "position": p.numpy()})[0]
+            diffs["onnx"] = float(abs(got - a.numpy()).max())
+        check["max_abs_diff"][str(n)] = diffs
+        worst = max(diffs.values())
+        if not worst <= tolerance:
+            raise ConfigError(
+                f"the exported policy differs from the TensorDict policy by {worst:.2e} m/s "
+                f"with {n} robots (tolerance {tolerance:g}); nothing is usable in {out}"
+            )
+    check["samples"] = sum(len(s[0]) for s in samples.values())
+
+    sim = env.sim.cfg
+    features = []
+    for name in config.env.features:
+        units, frame, meaning = FEATURE_DOCS[name]
+        size = config.env.n_rays if name == "rays" else FEATURES[name]
+        features.append(
+            {"name": name, "size": size, "units": units, "frame": frame, "meaning": meaning}
+        )
+    description = {
+        "files": files,
+        "interface": {
+            "inputs": {
+                "observation": {
+                    "shape": ["batch", "n_robots", int(obs.shape[-1])],
+                    "dtype": "float32",
+                    "features": features,
+                    "note": "features concatenated in this order, per robot",
+                },
+                "position": {
+                    "shape": ["batch", "n_robots", 2],
+                    "dtype": "float32",
+                    "units": "m",
+                    "frame": "world",
+                    "note": "for the radius graph only: robots within comm_radius exchange "
+                    "messages",
+                },
+            },
+            "outputs": {
+                "action": {
+                    "shape": ["batch", "n_robots", 2],
+                    "dtype": "float32",
+                    "units": "m/s",
+                    "frame": "world",
+                    "meaning": "commanded velocity [v_x, v_y] of each robot",
+                }
+            },
+        },
+        "coordinate_frames": {
+            "world": "the corridor map's frame (x, y in m); the corridor runs along the centreline "
+            "from its first point to its last",
+            "team": "the formation template's frame: travel along +y, x to the right",
+        },
+        "limits": {
+            "action_per_axis": [bounds.low.min().item(), bounds.high.max().item()],
+            "v_max": sim.v_max,
+            "a_max": sim.a_max,
+            "note": "the simulator clips each command to norm v_max and its change per step to "
+            "a_max·dt; a robot controller should do the same",
+        },
+        "control_period_s": sim.dt,
+        "robot_radius_m": sim.radius,
+        "ray_range_m": sim.ray_range,
+        "comm_radius_m": config.model.comm_radius,
+        "formation": {
+            name: {str(n): formation_template(config, name, n).tolist() for n in sizes}
+            for name in config.formation.names
+        },
+        "team_sizes_trained": sizes,
+        "method": config.algo.name,
+        "aggregation": config.model.aggregation,
+        "checkpoint": str(checkpoint),
+        "iteration": state["iteration"],
+        "frames": state["frames"],
+        "torch": torch.__version__,
+        "check": check,
+        "config": state["config"],
+    }
+    (out / "policy.json").write_text(json.dumps(description, indent=1))
+    return description
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="a policy file of checkpoints/ or a training checkpoint")
+    p.add_argument("--out", type=Path, help="default: <checkpoint>_export/ beside the file")
+    p.add_argument("--episodes", type=int, default=4, help="per team size, for the check")
+    p.add_argument("--tolerance", type=float, default=1e-4, help="m/s")
+    p.add_argument("--no-onnx", action="store_true", help="write policy.pt2 only")
+    args = p.parse_args(argv)
+    source = Path(args.checkpoint)
+    if not source.is_file():
+        p.error(f"{source}: no such checkpoint")
+    if args.episodes < 1 or not args.tolerance > 0:
+        p.error("--episodes must be >= 1 and --tolerance > 0")
+    out = args.out or source.with_name(f"{source.stem}_export")
+    torch.set_num_threads(1)
+    try:
+        description = export_policy(
+            source,
+            out,
+            episodes=args.episodes,
+            tolerance=args.tolerance,
+            onnx=False if args.no_onnx else None,
+        )
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    worst = max(max(d.values()) for d in description["check"]["max_abs_diff"].values())
+    print(
+        f"wrote {', '.join(description['files'].values())} and policy.json to {out}: "
+        f"{description['check']['samples']} team states checked, max |Δaction| {worst:.1e} m/s"
+    )
+
+
+if __name__ == "__main__":
+    main()
