@@ -19,12 +19,13 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import ReplayBuffer
 
-from afor_trl.config import ConfigError
+from afor_trl.config import Config, ConfigError
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.metrics import SuccessTracker
 
@@ -245,6 +246,12 @@ def check_compatible(
             5``), other than those in ``RESUME_MAY_DIFFER``, and a different observation size.
     """
     saved, ours = _flatten(state["config"]), _flatten(config)
+    # A key added after the checkpoint was written counts as its default (the behaviour the
+    # checkpoint's version had), so that older runs resume where nothing they used changed.
+    defaults = _flatten(OmegaConf.to_container(OmegaConf.structured(Config), enum_to_str=True))
+    for key in ours.keys() - saved.keys():
+        if key in defaults:
+            saved[key] = defaults[key]
     differ = [
         f"{key}: checkpoint {saved.get(key, '<absent>')!r}, this run {ours.get(key, '<absent>')!r}"
         for key in sorted(saved.keys() | ours.keys())

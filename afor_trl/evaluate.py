@@ -120,6 +120,7 @@ class EvaluateConfig:
     split: str = "test"
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
     max_steps: int | None = None  # default: the checkpoint's env.max_steps
+    drive: str | None = None  # holonomic | differential (envs.drive); default: the checkpoint's
     out: str = "outputs/evaluate"
     plots: bool = True  # trajectories.png and episode.gif
     device: str = "cpu"
@@ -166,6 +167,8 @@ class EvaluateConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if self.drive not in (None, "holonomic", "differential"):
+            raise ValueError(f"drive must be holonomic or differential, got {self.drive!r}")
 
     @property
     def checkpoints(self) -> list[str]:
@@ -463,6 +466,8 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
             raise ConfigError(f"algo={cfg.algo} but the checkpoints are {method.name}'s policies")
         corridor = cfg.corridor or method.config.corridor.name
     config = method.config
+    if cfg.drive is not None:  # the same policies, executed by other robots
+        config.env.drive = cfg.drive
     formation = cfg.formation or config.formation.names[0]
     n = cfg.n_robots or config.team_sizes[0]
     if is_file_spec(formation) or formation == FILE:
@@ -505,9 +510,12 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
         max_steps=cfg.max_steps,
     )
     row = summarise(method, formation, corridor, n, scores, cfg.deltas, seed)
+    row["drive"] = config.env.drive
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(row, indent=1))
     title = f"{method.name} — {formation} of {n}, {Path(corridor).name}"
+    if config.env.drive != "holonomic":
+        title += f", {config.env.drive} drive"
     note = (
         f"{cfg.episodes} {cfg.split}-split episodes (seed {seed}) per training seed "
         f"{method.seeds or '(none: heuristic)'}; deterministic policies. Means with 95 % "

@@ -18,6 +18,7 @@ from torch import Tensor
 
 from envs import presets
 from envs.corridor import Corridor, segment_distance
+from envs.drive import DifferentialDrive
 from envs.formations import formation_offsets, leader_slot, template_edges
 
 FEATURES = {
@@ -120,6 +121,11 @@ class ScenarioConfig:
     # instead of converging on the centreline (README: "What this implementation fixes").
     waypoints: str = "point"
     gate_margin: float = 0.1
+    # "holonomic" (SPEC §1), or "differential": each robot is a unicycle with a heading that
+    # executes the velocity command through envs.drive.DifferentialDrive (options in
+    # `differential`, e.g. {"track": 0.555, "wheel_radius": 0.165}; Husky-like by default).
+    drive: str = "holonomic"
+    differential: dict | None = None
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
@@ -137,6 +143,11 @@ class ScenarioConfig:
             raise ValueError(f"waypoints must be 'point' or 'gate', got {self.waypoints!r}")
         if not (isinstance(self.gate_margin, int | float) and self.gate_margin >= 0):
             raise ValueError(f"gate_margin must be a number >= 0, got {self.gate_margin!r}")
+        if self.drive not in ("holonomic", "differential"):
+            raise ValueError(f"drive must be 'holonomic' or 'differential', got {self.drive!r}")
+        if self.differential is not None:
+            options = _check_keys(dict(self.differential), DifferentialDrive, "differential")
+            DifferentialDrive(**options)  # its own checks
         if not isinstance(self.n_rays, int) or self.n_rays < 0:
             raise ValueError(f"n_rays must be an integer >= 0, got {self.n_rays!r}")
         if isinstance(self.features, str):
@@ -197,6 +208,11 @@ class CorridorFormationSim:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.cfg = ScenarioConfig(**_check_keys(options, ScenarioConfig, "scenario"))
+        self._drive = (
+            DifferentialDrive(**(self.cfg.differential or {}))
+            if self.cfg.drive == "differential"
+            else None
+        )
         self.num_envs, self.n = num_envs, n_robots
         self.device = torch.device(device)
         self.generator = torch.Generator(device=self.device)
@@ -352,6 +368,7 @@ class CorridorFormationSim:
         B, n, dev = self.num_envs, self.n, self.device
         self._p = torch.zeros(2, n, B, device=dev)
         self._v = torch.zeros(2, n, B, device=dev)
+        self._theta = torch.zeros(n, B, device=dev)  # headings (rad from +x), differential drive
         self._g = torch.zeros(2, n, B, device=dev)
         self._wall_vec = torch.zeros(2, n, B, device=dev)
         self._wall_dist = torch.zeros(n, B, device=dev)
@@ -482,13 +499,18 @@ class CorridorFormationSim:
     )
     _CORRIDOR_STATE = ("centreline", "widths", "world", "walls")
 
+    @property
+    def _state_keys(self) -> tuple[str, ...]:
+        # Headings only where they matter: holonomic sims' states stay as they were.
+        return (*self._STATE, "_theta") if self._drive is not None else self._STATE
+
     def state_dict(self) -> dict:
         """A copy of everything that evolves: robots, episode counters, the corridors (redrawn
         at reset for ``random``) and the generator. Load it into a sim built with the same
         arguments to continue exactly where this one is."""
         return {
             "generator": self.generator.get_state(),
-            "robots": {k: getattr(self, k).clone() for k in self._STATE},
+            "robots": {k: getattr(self, k).clone() for k in self._state_keys},
             "terms": {k: t.clone() for k, t in self._terms.items()},
             "corridor": {k: getattr(self.corridor, k).clone() for k in self._CORRIDOR_STATE},
         }
@@ -506,7 +528,7 @@ class CorridorFormationSim:
                         f"{(tuple(t.shape), t.dtype)}, got {got} (built with other arguments?)"
                     )
         self.generator.set_state(state["generator"].cpu())
-        for k in self._STATE:
+        for k in self._state_keys:
             setattr(self, k, state["robots"][k].to(self.device).clone())
         self._terms = {k: t.to(self.device).clone() for k, t in state["terms"].items()}
         for k in self._CORRIDOR_STATE:
@@ -563,6 +585,7 @@ class CorridorFormationSim:
             _v=0.0,
             _wall_vec=wall_vec.permute(2, 1, 0),
             _wall_dist=wall_dist.t(),
+            _theta=torch.atan2(self.start_heading[idx, 1], self.start_heading[idx, 0])[None, :],
             _reached=False,
             _waypoint=0,
             _robot_hit=False,
@@ -605,9 +628,12 @@ class CorridorFormationSim:
         # The physics is not differentiable: a policy's output may carry a graph, drop it.
         a = action.detach().to(self.device, torch.float32).permute(2, 1, 0)
         # Out of place: `a` may share the caller's storage (an action built from sim state).
-        dv = torch.addcmul(-self._v, a, _clip_scale(a, cfg.v_max))
         max_dv = cfg.a_max * cfg.dt
-        vel = torch.addcmul(self._v, dv, _clip_scale(dv, max_dv))
+        if self._drive is None:
+            dv = torch.addcmul(-self._v, a, _clip_scale(a, cfg.v_max))
+            vel = torch.addcmul(self._v, dv, _clip_scale(dv, max_dv))
+        else:
+            vel = self._differential_velocity(a * _clip_scale(a, cfg.v_max), max_dv)
         proposed = torch.add(self._p, vel, alpha=cfg.dt)
 
         dist, vec = self._walls.distance(proposed)
@@ -628,6 +654,24 @@ class CorridorFormationSim:
         terminated = self._reached.all(dim=0)
         truncated = (self.steps >= cfg.max_steps) & ~terminated
         return self.reward, terminated, truncated
+
+    def _differential_velocity(self, command: Tensor, max_dv: float) -> Tensor:
+        """The velocity ``[2, n, B]`` of unicycle robots executing ``command`` through their
+        wheels (:class:`envs.drive.DifferentialDrive`), its forward speed's change limited to
+        ``max_dv``; turns the headings. The move follows the step's mean heading."""
+        theta = self._theta
+        v, omega = self._drive.execute(command.permute(1, 2, 0), theta)  # [n, B] each
+        along = torch.cos(theta) * self._v[0] + torch.sin(theta) * self._v[1]  # current speed
+        v = along + (v - along).clamp(-max_dv, max_dv)
+        v = v.clamp(-self.cfg.v_max, self.cfg.v_max)
+        mid = theta + 0.5 * self.cfg.dt * omega
+        self._theta = torch.remainder(theta + self.cfg.dt * omega + math.pi, 2 * math.pi) - math.pi
+        return torch.stack([v * torch.cos(mid), v * torch.sin(mid)])
+
+    @property
+    def heading(self) -> Tensor:
+        """``[B, n]`` headings (rad from +x) of differential-drive robots (zeros otherwise)."""
+        return self._theta.t()
 
     @staticmethod
     def _pair_d2(p: Tensor) -> Tensor:

@@ -16,6 +16,7 @@ seed: 0  # the episodes' seed (with the cell and the split); the same for every 
 split: test  # or validation
 deltas: [0.5, 0.3, 0.1, 0.03]  # CFI tolerances (m), SPEC §6
 max_steps: null  # default: the checkpoint's env.max_steps
+drive: null  # holonomic | differential (envs.drive, Husky-like); default: the checkpoint's
 out: outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}
 plots: true  # trajectories.png (paper Fig. 5 style) and episode.gif
 device: cpu
