@@ -273,8 +273,8 @@ class EnvConfig:
     gate_margin: float = ScenarioConfig.gate_margin
     drive: str = ScenarioConfig.drive  # holonomic | differential (envs.drive)
     # differential drive options (envs.drive.DifferentialDrive): track, wheel_radius,
-    # wheel_speed_max, heading_gain, reverse; null: Husky-like defaults
-    differential: dict[str, Any] | None = None
+    # wheel_speed_max, heading_gain, reverse; unset ones Husky-like
+    differential: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         # The simulator's own checks, without building a simulator.

@@ -79,6 +79,8 @@ __all__ = [
     "METHODS",
     "EvaluateConfig",
     "Method",
+    "Perturbation",
+    "PerturbedPolicy",
     "ScriptedPolicy",
     "episode_seed",
     "evaluate_method",
@@ -121,6 +123,11 @@ class EvaluateConfig:
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
     max_steps: int | None = None  # default: the checkpoint's env.max_steps
     drive: str | None = None  # holonomic | differential (envs.drive); default: the checkpoint's
+    # Robustness (Perturbation): noise on observations and commands, a robot that stops.
+    obs_noise: float = 0.0
+    action_noise: float = 0.0  # m/s
+    stall_robot: int | None = None
+    stall_step: int = 40
     out: str = "outputs/evaluate"
     plots: bool = True  # trajectories.png and episode.gif
     device: str = "cpu"
@@ -169,6 +176,11 @@ class EvaluateConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.drive not in (None, "holonomic", "differential"):
             raise ValueError(f"drive must be holonomic or differential, got {self.drive!r}")
+        _ = self.perturbation  # its own checks
+
+    @property
+    def perturbation(self) -> Perturbation:
+        return Perturbation(self.obs_noise, self.action_noise, self.stall_robot, self.stall_step)
 
     @property
     def checkpoints(self) -> list[str]:
@@ -191,6 +203,83 @@ class ScriptedPolicy:
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         td.set(self.env.action_key, self.controller(self.env.sim).to(td.device))
+        return td
+
+
+@dataclass
+class Perturbation:
+    """What goes wrong on real robots, for robustness evaluation (all off by default).
+
+    Attributes:
+        obs_noise: std of Gaussian noise added to every observation feature, in its own units
+            (m, m/s, or unit-vector components), independently per robot and step.
+        action_noise: std (m/s) of Gaussian noise added to each command component.
+        stall_robot: the slot of a robot that stops responding (its commands become zero)
+            from ``stall_step`` on; ``None``: none does.
+        stall_step: the step at which it stops.
+        seed: of the noise (reproducible, and apart from the global torch RNG).
+    """
+
+    obs_noise: float = 0.0
+    action_noise: float = 0.0
+    stall_robot: int | None = None
+    stall_step: int = 40
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("obs_noise", "action_noise"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+        if self.stall_robot is not None and self.stall_robot < 0:
+            raise ValueError(f"stall_robot must be a robot's slot >= 0, got {self.stall_robot}")
+        if self.stall_step < 0:
+            raise ValueError(f"stall_step must be >= 0, got {self.stall_step}")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.obs_noise or self.action_noise or self.stall_robot is not None)
+
+    def describe(self) -> str:
+        parts = []
+        if self.obs_noise:
+            parts.append(f"observation noise σ={self.obs_noise:g}")
+        if self.action_noise:
+            parts.append(f"action noise σ={self.action_noise:g} m/s")
+        if self.stall_robot is not None:
+            parts.append(f"robot {self.stall_robot} stops at step {self.stall_step}")
+        return ", ".join(parts) or "none"
+
+
+class PerturbedPolicy:
+    """``policy`` acting on noisy observations, its commands noisy, one robot stalled
+    (:class:`Perturbation`); the env's own TensorDict keeps the true observations."""
+
+    def __init__(self, policy: Callable, env: CorridorFormationEnv, perturbation: Perturbation):
+        self.policy, self.env, self.p = policy, env, perturbation
+        if perturbation.stall_robot is not None and perturbation.stall_robot >= env.sim.n:
+            raise ConfigError(
+                f"stall_robot={perturbation.stall_robot} but the team has {env.sim.n} robots"
+            )
+        self.generator = torch.Generator(device=env.device).manual_seed(perturbation.seed)
+
+    def _noise(self, like: Tensor, std: float) -> Tensor:
+        return std * torch.randn(like.shape, generator=self.generator, device=like.device)
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        key, obs_key = self.env.action_key, ("agents", "observation")
+        seen = td.clone()
+        if self.p.obs_noise:
+            obs = seen.get(obs_key)
+            seen.set(obs_key, obs + self._noise(obs, self.p.obs_noise))
+        action = self.policy(seen).get(key)
+        if self.p.action_noise:
+            action = action + self._noise(action, self.p.action_noise)
+        if self.p.stall_robot is not None:
+            stalled = (self.env.sim.steps >= self.p.stall_step).to(action.device)  # [B]
+            action = action.clone()
+            action[..., self.p.stall_robot, :] *= (~stalled).to(action.dtype).unsqueeze(-1)
+        td.set(key, action)
         return td
 
 
@@ -286,6 +375,7 @@ def evaluate_method(
     split: str = "test",
     deltas: Sequence[float] = CFI_DELTAS,
     max_steps: int | None = None,
+    perturbation: Perturbation | None = None,
 ) -> tuple[list[dict[str, Tensor]], Episodes]:
     """Every policy of ``method`` on the same ``episodes`` episodes of one cell.
 
@@ -302,6 +392,8 @@ def evaluate_method(
     policies = method.actors or [ScriptedPolicy(env, LeaderFollower())]
     scores, first = [], None
     for policy in policies:
+        if perturbation is not None and perturbation.active:
+            policy = PerturbedPolicy(policy, env, perturbation)
         episodes_ = collect_episodes(env, policy, seed_, steps)
         scores.append(episode_scores(episodes_, deltas))
         first = episodes_ if first is None else first
@@ -508,9 +600,11 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
         split=cfg.split,
         deltas=cfg.deltas,
         max_steps=cfg.max_steps,
+        perturbation=cfg.perturbation,
     )
     row = summarise(method, formation, corridor, n, scores, cfg.deltas, seed)
     row["drive"] = config.env.drive
+    row["perturbation"] = cfg.perturbation.describe()
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(row, indent=1))
     title = f"{method.name} — {formation} of {n}, {Path(corridor).name}"

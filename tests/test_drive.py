@@ -89,3 +89,12 @@ def test_a_holonomic_policy_evaluated_on_differential_robots(tmp_path):
     assert row["drive"] == "differential" and row["episodes"] == 3
     with pytest.raises(ValueError, match="drive must be"):
         EvaluateConfig(algo="lf", drive="tank")
+
+
+def test_training_configs_take_drive_options():
+    from afor_trl.config import ConfigError, compose_config, validate
+
+    config = validate(compose_config(["env.drive=differential", "+env.differential.track=0.4"]))
+    assert config.env.options()["differential"] == {"track": 0.4}
+    with pytest.raises(ConfigError, match="unknown"):
+        validate(compose_config(["env.drive=differential", "+env.differential.wheels=3"]))

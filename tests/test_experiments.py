@@ -581,3 +581,46 @@ def test_summarise_reports_percent_and_each_seed():
     row = summarise(method, "wedge", "narrowing", 5, scores, [0.5])
     assert row["sr"] == pytest.approx(50.0) and row["cfi"]["0.5"] == pytest.approx(80.0)
     assert row["per_seed"]["sr"] == [0.5, 0.5] and row["train_seeds"] == [0, 1]
+
+
+# ------------------------------------------------------------------------------------------
+# robustness perturbations
+
+
+def test_perturbations_act_on_what_the_policy_sees_and_does():
+    from afor_trl.evaluate import Perturbation, PerturbedPolicy
+
+    method = load_method([POLICY])
+    env = make_env(method.config, 3, 7, n_robots=5, corridor="narrowing")
+    actor = method.actors[0]
+    td = env.reset()
+    true_obs = td["agents", "observation"].clone()
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        clean = actor(td.clone())["agents", "action"]
+        noisy = PerturbedPolicy(actor, env, Perturbation(obs_noise=0.1, seed=3))(td.clone())
+        again = PerturbedPolicy(actor, env, Perturbation(obs_noise=0.1, seed=3))(td.clone())
+        shaken = PerturbedPolicy(actor, env, Perturbation(action_noise=0.2))(td.clone())
+        assert torch.equal(td["agents", "observation"], true_obs)  # the env's data untouched
+        assert not torch.allclose(noisy["agents", "action"], clean)
+        assert torch.equal(noisy["agents", "action"], again["agents", "action"])  # seeded
+        assert (shaken["agents", "action"] - clean).std().item() == pytest.approx(0.2, rel=0.5)
+        stall = PerturbedPolicy(actor, env, Perturbation(stall_robot=2, stall_step=0))(td.clone())
+        assert (stall["agents", "action"][:, 2] == 0).all()
+        assert torch.equal(stall["agents", "action"][:, [0, 1, 3, 4]], clean[:, [0, 1, 3, 4]])
+    with pytest.raises(ConfigError, match="team has 5 robots"):
+        PerturbedPolicy(actor, env, Perturbation(stall_robot=5))
+    with pytest.raises(ValueError, match="obs_noise must be"):
+        Perturbation(obs_noise=-1.0)
+    with pytest.raises(ValueError, match="action_noise must be"):
+        EvaluateConfig(algo="lf", action_noise=float("nan"))
+
+
+def test_a_stalled_robot_fails_and_the_row_says_what_was_perturbed(tmp_path):
+    cfg = EvaluateConfig(
+        algo="lf", corridor="bridge", episodes=3, stall_robot=1, stall_step=0, plots=False
+    )
+    row = evaluate_run(cfg, tmp_path)
+    assert row["perturbation"] == "robot 1 stops at step 0"
+    assert row["sr"] <= 100 * 4 / 5 + 1e-6 and row["team_sr"] == 0.0

@@ -17,6 +17,12 @@ split: test  # or validation
 deltas: [0.5, 0.3, 0.1, 0.03]  # CFI tolerances (m), SPEC §6
 max_steps: null  # default: the checkpoint's env.max_steps
 drive: null  # holonomic | differential (envs.drive, Husky-like); default: the checkpoint's
+# Robustness: Gaussian noise on every observation feature (its units) and on the commands
+# (m/s), and a robot (slot) that stops responding from stall_step on.
+obs_noise: 0.0
+action_noise: 0.0
+stall_robot: null
+stall_step: 40
 out: outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}
 plots: true  # trajectories.png (paper Fig. 5 style) and episode.gif
 device: cpu
