@@ -53,6 +53,7 @@ from afor_trl.config import (
     config_with_overrides,
     validate,
 )
+from afor_trl.decentralised import Communication, DecentralisedPolicy
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import SPLITS, USER, formation_arg, make_env, split_seed
 from afor_trl.files import (
@@ -128,6 +129,12 @@ class EvaluateConfig:
     action_noise: float = 0.0  # m/s
     stall_robot: int | None = None
     stall_step: int = 40
+    # central: one computation for the team (as trained); decentralised: each robot on its
+    # own observation and the messages it receives (afor_trl.decentralised).
+    execution: str = "central"
+    comm_radius: float | None = None  # decentralised: the radio's range (null: the trained one)
+    message_drop: float = 0.0  # decentralised: probability that a message is lost
+    message_delay: int = 0  # decentralised: steps from sending to receiving
     out: str = "outputs/evaluate"
     plots: bool = True  # trajectories.png and episode.gif
     device: str = "cpu"
@@ -177,6 +184,19 @@ class EvaluateConfig:
         if self.drive not in (None, "holonomic", "differential"):
             raise ValueError(f"drive must be holonomic or differential, got {self.drive!r}")
         _ = self.perturbation  # its own checks
+        if self.execution not in ("central", "decentralised"):
+            raise ValueError(f"execution must be central or decentralised, got {self.execution!r}")
+        comm = Communication(self.comm_radius, self.message_drop, self.message_delay)
+        if self.execution == "central" and comm != Communication():
+            raise ValueError(
+                "comm_radius, message_drop and message_delay need execution=decentralised"
+            )
+
+    @property
+    def communication(self) -> Communication | None:
+        if self.execution == "central":
+            return None
+        return Communication(self.comm_radius, self.message_drop, self.message_delay)
 
     @property
     def perturbation(self) -> Perturbation:
@@ -376,6 +396,7 @@ def evaluate_method(
     deltas: Sequence[float] = CFI_DELTAS,
     max_steps: int | None = None,
     perturbation: Perturbation | None = None,
+    communication: Communication | None = None,
 ) -> tuple[list[dict[str, Tensor]], Episodes]:
     """Every policy of ``method`` on the same ``episodes`` episodes of one cell.
 
@@ -392,6 +413,8 @@ def evaluate_method(
     policies = method.actors or [ScriptedPolicy(env, LeaderFollower())]
     scores, first = [], None
     for policy in policies:
+        if communication is not None and method.actors:  # each robot on its own (L&F: none)
+            policy = DecentralisedPolicy(policy, env, communication)
         if perturbation is not None and perturbation.active:
             policy = PerturbedPolicy(policy, env, perturbation)
         episodes_ = collect_episodes(env, policy, seed_, steps)
@@ -601,10 +624,14 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
         deltas=cfg.deltas,
         max_steps=cfg.max_steps,
         perturbation=cfg.perturbation,
+        communication=cfg.communication,
     )
     row = summarise(method, formation, corridor, n, scores, cfg.deltas, seed)
     row["drive"] = config.env.drive
     row["perturbation"] = cfg.perturbation.describe()
+    row["execution"] = cfg.execution
+    if cfg.communication is not None:
+        row["communication"] = cfg.communication.describe(config.model.comm_radius)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(row, indent=1))
     title = f"{method.name} — {formation} of {n}, {Path(corridor).name}"

@@ -212,6 +212,33 @@ class AFORMessagePassing(nn.Module):
             messages = messages / degree.clamp_min(1.0)
         return self.weight(z) + messages
 
+    def aggregate(self, z: Tensor, received: Tensor, adjacency: Tensor) -> Tensor:
+        """``h_i`` from robot ``i``'s own ``z_i`` and the embeddings it *received*:
+        ``received[..., j, :]`` is what robot ``j`` sent (possibly some steps ago) and
+        ``adjacency[..., i, j]`` whether ``i`` got it. ``aggregate(z, z, radius_graph(p, R))``
+        equals ``forward(z, p)``; decentralised execution (:mod:`afor_trl.decentralised`)
+        passes delayed embeddings and a graph with dropped messages. Shapes: ``z`` and
+        ``received`` ``[*batch, n, F]``, ``adjacency`` ``[*batch, n, n]``."""
+        adjacency = adjacency.to(z.dtype)
+        degree = adjacency.sum(-1, keepdim=True)
+        if self.message is not None:  # DGNN: Σ_j A_ij MLP(z'_j − z_i), as in forward
+            first, second = self.message[0], self.message[-1]
+            u_self = nn.functional.linear(z, first.weight)
+            u_sent = nn.functional.linear(received, first.weight)
+            hidden = (u_sent.unsqueeze(-3) - u_self.unsqueeze(-2) + first.bias).relu()
+            pooled = (adjacency.unsqueeze(-2) @ hidden).squeeze(-2)
+            messages = nn.functional.linear(pooled, second.weight) + degree * second.bias
+            if self.normalize_by_degree:
+                messages = messages / degree.clamp_min(1.0)
+            return self.weight(z) + messages
+        # Σ_j A_ij (z'_j − z_i) = (A z')_i − deg_i z_i, scaled by 1 / max(deg, 1) for the mean.
+        neighbours = adjacency @ received - degree * z
+        if self.aggregation == "afor_mean" or self.normalize_by_degree:
+            neighbours = neighbours / degree.clamp_min(1.0)
+        if self.aggregation in SPLIT_AGGREGATIONS:
+            return self.weight(torch.cat([z, neighbours], dim=-1))
+        return self.weight(z + neighbours)
+
     def extra_repr(self) -> str:
         return (
             f"comm_radius={self.comm_radius}, aggregation={self.aggregation!r}, "

@@ -23,6 +23,13 @@ obs_noise: 0.0
 action_noise: 0.0
 stall_robot: null
 stall_step: 40
+# central (as trained) | decentralised: each robot on its own observation and the messages it
+# receives within comm_radius (null: the trained radius), lost with probability message_drop,
+# message_delay steps late (afor_trl.decentralised)
+execution: central
+comm_radius: null
+message_drop: 0.0
+message_delay: 0
 out: outputs/evaluate/${now:%Y-%m-%d}/${now:%H-%M-%S}
 plots: true  # trajectories.png (paper Fig. 5 style) and episode.gif
 device: cpu
