@@ -55,6 +55,10 @@ READABLE_FORMAT_VERSIONS = (1, 2, 3)
 RESUME_MAY_DIFFER = (
     "resume",
     "logger",
+    "logger_options.project",
+    "logger_options.name",
+    "logger_options.offline",
+    "logger_options.tracking_uri",
     "device",
     "threads",
     "train.test_episodes",

@@ -52,6 +52,7 @@ __all__ = [
     "EnvConfig",
     "FormationConfig",
     "LoggerKind",
+    "LoggerOptions",
     "ModelConfig",
     "Schedule",
     "TrainConfig",
@@ -72,13 +73,34 @@ class ConfigError(ValueError):
 
 
 class LoggerKind(Enum):
-    """``csv``: ``metrics.csv`` in the run dir; ``tensorboard``: the same, also streamed to
-    TorchRL's ``TensorboardLogger``; ``none``: no metrics files (checkpoints and the learning
-    curve are still written)."""
+    """``csv``: ``metrics.csv`` in the run dir; ``tensorboard``, ``wandb``, ``mlflow``: the
+    same, also streamed through TorchRL's logger of that name (``torchrl.record.loggers``),
+    with the resolved config as hyperparameters; ``none``: no metrics files (checkpoints and
+    the learning curve are still written)."""
 
     csv = "csv"
     tensorboard = "tensorboard"
+    wandb = "wandb"
+    mlflow = "mlflow"
     none = "none"
+
+
+# The package each streaming logger needs.
+LOGGER_PACKAGES = {
+    LoggerKind.tensorboard: "tensorboard",
+    LoggerKind.wandb: "wandb",
+    LoggerKind.mlflow: "mlflow",
+}
+
+
+@dataclass
+class LoggerOptions:
+    """``logger_options``: where the streaming loggers send a run."""
+
+    project: str = "afor_trl"  # wandb: the project
+    name: str | None = None  # the run's (wandb) or experiment's (mlflow) name; null: the run dir's
+    offline: bool = False  # wandb: write to run_dir/wandb only (``wandb sync`` it later)
+    tracking_uri: str | None = None  # mlflow: the server or store; null: run_dir/mlruns
 
 
 class Curriculum(Enum):
@@ -408,6 +430,7 @@ class Config:
     # on by itself); a path: continue that checkpoint; null: start afresh in an empty directory
     resume: str | None = RESUME_AUTO
     logger: LoggerKind = LoggerKind.csv
+    logger_options: LoggerOptions = field(default_factory=LoggerOptions)
 
     def __post_init__(self) -> None:
         sizes = list(self.n_robots) if isinstance(self.n_robots, list | tuple) else [self.n_robots]
@@ -470,12 +493,10 @@ class Config:
             )
         if self.resume not in (None, RESUME_AUTO) and not os.path.isfile(self.resume):
             raise ValueError(f"resume={self.resume!r}: no such checkpoint file")
-        if (
-            self.logger is LoggerKind.tensorboard
-            and importlib.util.find_spec("tensorboard") is None
-        ):
+        package = LOGGER_PACKAGES.get(self.logger)
+        if package is not None and importlib.util.find_spec(package) is None:
             raise ValueError(
-                "logger=tensorboard needs the tensorboard package: pip install tensorboard"
+                f"logger={self.logger.value} needs the {package} package: pip install {package}"
             )
 
     @property

@@ -1,5 +1,7 @@
 """What a training run records in its directory: ``metrics.csv`` (one row per iteration), an
-optional TensorBoard mirror, and ``learning_curve.png``.
+optional stream to TorchRL's TensorBoard, Weights & Biases or MLflow logger, and
+``learning_curve.png``. (``metrics.csv`` stays one table written here: TorchRL's
+``CSVLogger`` writes one file per metric.)
 
 Every logged number has one name, the same in the CSV header, in TensorBoard and in the code
 (:data:`METRICS`); a reader can search for it.
@@ -11,14 +13,15 @@ import csv
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 # A bare Figure draws to files through Agg without pyplot: no GUI, no global backend switch.
 from matplotlib.figure import Figure
 
-from afor_trl.config import LoggerKind
+from afor_trl.config import LoggerKind, LoggerOptions
 from envs import REWARD_TERMS
 
-__all__ = ["METRICS", "RunLog"]
+__all__ = ["METRICS", "RunLog", "make_stream_logger"]
 
 METRICS = (
     "iteration",
@@ -69,19 +72,21 @@ class RunLog:
         kind: LoggerKind,
         history: list[dict[str, float]],
         extra_metrics: Sequence[str] = (),
+        options: LoggerOptions | None = None,
+        hparams: dict[str, Any] | None = None,
     ) -> None:
         self.run_dir = run_dir
+        self.kind = kind
         self.history: list[dict[str, float]] = []
-        self._file = self._csv = self._tensorboard = None
+        self._file = self._csv = self._stream = None
         if kind is not LoggerKind.none:
             self._file = open(run_dir / METRICS_FILE, "w", newline="")
             fields = (*METRICS, *extra_metrics)
             self._csv = csv.DictWriter(self._file, fieldnames=fields, restval="")
             self._csv.writeheader()
-        if kind is LoggerKind.tensorboard:
-            from torchrl.record.loggers import TensorboardLogger
-
-            self._tensorboard = TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+        self._stream = make_stream_logger(kind, run_dir, options or LoggerOptions())
+        if self._stream is not None and hparams:
+            self._stream.log_hparams(_flat(hparams))
         for row in history:
             self.log(row)
 
@@ -92,10 +97,10 @@ class RunLog:
         if self._csv is not None:
             self._csv.writerow(row)
             self._file.flush()
-        if self._tensorboard is not None:
+        if self._stream is not None:
             for name, value in row.items():
                 if name not in ("iteration", "frames") and not math.isnan(value):
-                    self._tensorboard.log_scalar(name, value, step=int(row["frames"]))
+                    self._stream.log_scalar(name, value, step=int(row["frames"]))
 
     def plot(self) -> Path:
         """Draws ``learning_curve.png`` from :attr:`history`; returns its path."""
@@ -135,3 +140,48 @@ class RunLog:
     def close(self) -> None:
         if self._file is not None:
             self._file.close()
+        if self.kind is LoggerKind.wandb:
+            import wandb
+
+            wandb.finish()
+        elif self.kind is LoggerKind.mlflow:
+            import mlflow
+
+            mlflow.end_run()
+
+
+def make_stream_logger(kind: LoggerKind, run_dir: Path, options: LoggerOptions):
+    """TorchRL's logger for ``kind`` (``torchrl.record.loggers``), writing under ``run_dir``
+    unless ``options`` send it elsewhere; ``None`` for ``csv`` and ``none``."""
+    name = options.name or run_dir.name
+    if kind is LoggerKind.tensorboard:
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+    if kind is LoggerKind.wandb:
+        from torchrl.record.loggers import WandbLogger
+
+        return WandbLogger(
+            exp_name=name, offline=options.offline, save_dir=str(run_dir), project=options.project
+        )
+    if kind is LoggerKind.mlflow:
+        from torchrl.record.loggers import MLFlowLogger
+
+        # MLflow >= 3.10 stores runs in a database, not in plain files.
+        uri = options.tracking_uri or f"sqlite:///{(run_dir / 'mlflow.db').resolve()}"
+        artifacts = None if options.tracking_uri else str((run_dir / "mlartifacts").resolve())
+        return MLFlowLogger(exp_name=name, tracking_uri=uri, artifact_location=artifacts)
+    return None
+
+
+def _flat(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"train.lr": 3e-4, ...}``: nested config values as loggers' hyperparameters."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = (
+                value if isinstance(value, int | float | str | bool) else str(value)
+            )
+    return flat

@@ -511,7 +511,12 @@ def _train(
         log.info("resumed %s at iteration %d, %d frames", config.resume, iteration, frames)
     extra = [f"eval/sr/{t.name}" for t in tasks] if share > 1 else []
     run_log = RunLog(
-        run_dir, config.logger, checkpoint["history"] if checkpoint else [], extra_metrics=extra
+        run_dir,
+        config.logger,
+        checkpoint["history"] if checkpoint else [],
+        extra_metrics=extra,
+        options=config.logger_options,
+        hparams=config_dict,
     )
     if run_log.history:  # a resumed run's clock goes on from its last row
         started -= run_log.history[-1].get("time/elapsed_s", 0.0)

@@ -24,7 +24,12 @@ device: cpu  # or cuda, cuda:1; refused at start when CUDA is not available
 # (the same command and hydra.run.dir) goes on by itself; a path: continue that checkpoint
 # exactly (same overrides needed); null: start afresh, refused where a checkpoint would be lost
 resume: auto
-logger: csv  # csv | tensorboard | none
+logger: csv  # csv | tensorboard | wandb | mlflow | none (all but none keep metrics.csv)
+logger_options:
+  project: afor_trl  # wandb project
+  name: null  # wandb run / mlflow experiment name; null: the run directory's
+  offline: false  # wandb: write under the run directory only, `wandb sync` later
+  tracking_uri: null  # mlflow server or database; null: sqlite in the run directory
 
 # Simulator options (envs.scenario.ScenarioConfig); the reward weights come from algo.reward.
 env:

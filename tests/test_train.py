@@ -534,3 +534,34 @@ def test_cli_sweeps_over_team_size_lists_side_by_side_with_joblib(tmp_path):
     assert sizes == ["5", "[3, 4]"]
     for job in jobs:
         assert [r["frames"] for r in read_metrics(job)] == ["400"]
+
+
+@pytest.mark.parametrize("kind", ["wandb", "mlflow"])
+def test_runs_stream_to_torchrl_loggers_and_keep_metrics_csv(tmp_path, kind, monkeypatch):
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    overrides = [*SMOKE, f"logger={kind}", "logger_options.offline=true", "train.test_episodes=0"]
+    train(compose_config(overrides), tmp_path)
+    assert [int(r["iteration"]) for r in read_metrics(tmp_path)] == [1, 2]
+    assert (tmp_path / "learning_curve.png").exists()
+    if kind == "wandb":
+        runs = list((tmp_path / "wandb").glob("offline-run-*"))
+        assert len(runs) == 1 and list(runs[0].glob("run-*.wandb"))
+    else:
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+        (run,) = client.search_runs([client.get_experiment_by_name(tmp_path.name).experiment_id])
+        history = client.get_metric_history(run.info.run_id, "train/sr")
+        assert [m.step for m in history] == [400, 800]
+        assert run.data.params["algo.name"] == "afor"
+
+
+def test_a_streaming_logger_without_its_package_is_refused(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a)
+    )
+    with pytest.raises(ConfigError, match="logger=wandb needs the wandb package"):
+        validate(compose_config(["logger=wandb"]))
