@@ -4,6 +4,7 @@
 #   python -m afor_trl.experiments experiment=table1 source=train out=outputs/table1
 defaults:
   - experiments_schema
+  - override hydra/job_logging: stdout  # out= may be results/: no log file or .hydra/ there
   - _self_
 
 experiment: table1  # table1 | team_sizes
@@ -26,3 +27,4 @@ threads: 1
 hydra:
   run:
     dir: ${out}
+  output_subdir: null
