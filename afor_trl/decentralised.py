@@ -26,7 +26,7 @@ from tensordict import TensorDictBase
 from torch import Tensor, nn
 
 from afor_trl.env import CorridorFormationEnv
-from afor_trl.modules import AFORNetwork, AFORTrunk
+from afor_trl.modules import AFORNetwork, AFORTrunk, deterministic_action
 
 __all__ = ["Communication", "DecentralisedPolicy"]
 
@@ -118,6 +118,5 @@ class DecentralisedPolicy:
         adjacency = self._graph(sent_position)
         h = self.trunk.message_passing.aggregate(z, sent_z, adjacency)
         loc, _ = self.head(h)
-        action = self.low + (self.high - self.low) * (torch.tanh(loc) + 1) / 2
-        td.set(self.env.action_key, action)
+        td.set(self.env.action_key, deterministic_action(loc, self.low, self.high))
         return td

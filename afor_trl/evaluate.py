@@ -85,6 +85,7 @@ __all__ = [
     "ScriptedPolicy",
     "episode_seed",
     "evaluate_method",
+    "format_ci",
     "load_corridor_file",
     "load_formation_file",
     "load_method",
@@ -464,7 +465,8 @@ def summarise(
     return row
 
 
-def _ci(value: float, ci: Sequence[float], digits: int = 1) -> str:
+def format_ci(value: float, ci: Sequence[float], digits: int = 1) -> str:
+    """``mean [low, high]`` for a table; ``–`` for an undefined (NaN) mean."""
     if math.isnan(value):
         return "–"
     return f"{value:.{digits}f} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
@@ -483,11 +485,11 @@ def write_table(rows: list[dict[str, Any]], path: str | Path, title: str, note: 
         seeds = len(r["train_seeds"]) or "–"
         lines.append(
             f"| {r['method']} | {r['formation']} | {r['corridor']} | {r['n_robots']} | {seeds} | "
-            f"{_ci(r['sr'], r['sr_ci'])} | {_ci(r['team_sr'], r['team_sr_ci'])} | "
-            + " | ".join(_ci(r["cfi"][d], r["cfi_ci"][d]) for d in deltas)
-            + f" | {_ci(r['osc_accel'], r['osc_accel_ci'], 3)}"
-            f" | {_ci(r['osc_reversals'], r['osc_reversals_ci'], 3)}"
-            f" | {_ci(r['path_efficiency'], r['path_efficiency_ci'], 3)} |"
+            f"{format_ci(r['sr'], r['sr_ci'])} | {format_ci(r['team_sr'], r['team_sr_ci'])} | "
+            + " | ".join(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in deltas)
+            + f" | {format_ci(r['osc_accel'], r['osc_accel_ci'], 3)}"
+            f" | {format_ci(r['osc_reversals'], r['osc_reversals_ci'], 3)}"
+            f" | {format_ci(r['path_efficiency'], r['path_efficiency_ci'], 3)} |"
         )
     text = "\n".join(lines) + "\n"
     Path(path).write_text(text)

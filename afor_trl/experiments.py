@@ -56,6 +56,7 @@ from afor_trl.evaluate import (
     Method,
     episode_seed,
     evaluate_method,
+    format_ci,
     lf_method,
     load_method,
     summarise,
@@ -358,12 +359,6 @@ def run(cfg: ExperimentsConfig, out: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _ci(value: float, ci: Sequence[float], digits: int = 1) -> str:
-    if value != value:  # NaN
-        return "–"
-    return f"{value:.{digits}f} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
-
-
 def _machine(cfg: ExperimentsConfig) -> str:
     where = cfg.device
     if where.startswith("cuda"):
@@ -456,12 +451,12 @@ def table1_markdown(
                 r["formation"],
                 r["method"],
                 str(len(r["train_seeds"]) or "–"),
-                _ci(r["sr"], r["sr_ci"]),
-                _ci(r["team_sr"], r["team_sr_ci"]),
-                *(_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds),
-                _ci(r["osc_accel"], r["osc_accel_ci"], 3),
-                _ci(r["osc_reversals"], r["osc_reversals_ci"], 3),
-                _ci(r["path_efficiency"], r["path_efficiency_ci"], 3),
+                format_ci(r["sr"], r["sr_ci"]),
+                format_ci(r["team_sr"], r["team_sr_ci"]),
+                *(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds),
+                format_ci(r["osc_accel"], r["osc_accel_ci"], 3),
+                format_ci(r["osc_reversals"], r["osc_reversals_ci"], 3),
+                format_ci(r["path_efficiency"], r["path_efficiency_ci"], 3),
             ]
             if paper:
                 sr, cfi = PAPER_TABLE1[(r["method"], r["formation"])]
@@ -486,11 +481,11 @@ def team_sizes_markdown(
     for r in rows:
         lines.append(
             f"| {r['method']} | {r['formation']} | {r['corridor']} | {r['n_robots']} | "
-            f"{len(r['train_seeds']) or '–'} | {_ci(r['sr'], r['sr_ci'])} | "
-            f"{_ci(r['team_sr'], r['team_sr_ci'])} | "
-            + " | ".join(_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds)
-            + f" | {_ci(r['osc_accel'], r['osc_accel_ci'], 3)} | "
-            f"{_ci(r['osc_reversals'], r['osc_reversals_ci'], 3)} |"
+            f"{len(r['train_seeds']) or '–'} | {format_ci(r['sr'], r['sr_ci'])} | "
+            f"{format_ci(r['team_sr'], r['team_sr_ci'])} | "
+            + " | ".join(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds)
+            + f" | {format_ci(r['osc_accel'], r['osc_accel_ci'], 3)} | "
+            f"{format_ci(r['osc_reversals'], r['osc_reversals_ci'], 3)} |"
         )
     lines += [
         "",

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from afor_trl.checkpoint import load_policy
 from afor_trl.config import ConfigError, config_with_overrides, validate
 from afor_trl.evaluation import formation_template, make_env, split_seed
-from afor_trl.modules import AFORNetwork, make_afor_actor_critic
+from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
 from envs import FEATURES
 
 __all__ = ["ExportedPolicy", "export_policy", "main"]
@@ -82,7 +82,7 @@ class ExportedPolicy(nn.Module):
 
     def forward(self, observation: Tensor, position: Tensor) -> Tensor:
         loc, _ = self.network(observation, position)
-        return self.low + (self.high - self.low) * (torch.tanh(loc) + 1) / 2
+        return deterministic_action(loc, self.low, self.high)
 
 
 def _network(actor: nn.Module) -> AFORNetwork:

@@ -34,6 +34,7 @@ __all__ = [
     "AFORMessagePassing",
     "AFORNetwork",
     "AFORTrunk",
+    "deterministic_action",
     "make_afor_actor_critic",
     "radius_graph",
     "shared_trunk_of",
@@ -86,6 +87,12 @@ def radius_graph(positions: Tensor, comm_radius: float) -> Tensor:
     n = positions.shape[-2]
     not_self = ~torch.eye(n, dtype=torch.bool, device=positions.device)
     return within & not_self
+
+
+def deterministic_action(loc: Tensor, low: Tensor, high: Tensor) -> Tensor:
+    """The deterministic action of the actors' TanhNormal (TorchRL's ``deterministic_sample``
+    under ``ExplorationType.DETERMINISTIC``): ``low + (high − low)·(tanh(loc) + 1)/2``."""
+    return low + (high - low) * (torch.tanh(loc) + 1) / 2
 
 
 def _with_diagonal(matrix: Tensor, diagonal: Tensor) -> Tensor:
