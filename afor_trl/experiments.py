@@ -543,6 +543,8 @@ def plot_team_sizes(rows: list[dict[str, Any]], cfg: ExperimentsConfig, path: Pa
             (line,) = ax.plot(cfg.deltas, mean, marker="o", label=label)
             ax.fill_between(cfg.deltas, lo, hi, color=line.get_color(), alpha=0.2)
         ax.set_xscale("log")
+        ax.set_xticks(list(cfg.deltas), [f"{d:g}" for d in cfg.deltas])
+        ax.minorticks_off()
         ax.set_xlabel("δ (m)")
         ax.set_ylabel("CFI (×100)")
         ax.set_ylim(0, 100)
