@@ -380,7 +380,9 @@ def _header(cfg: ExperimentsConfig, missing: list[str], seconds: float) -> list[
         "training seeds and episodes. SR: robots at their goal with no collision; CFI: SPEC §6 "
         "(×100), read beside SR, since a team that never moves keeps its shape. accel: mean "
         "‖Δv‖/dt (m/s²); reversals: lateral velocity sign changes per robot-second; path eff.: "
-        "straight distance / path length of the robots that arrived.",
+        "straight distance / path length of the robots that arrived. A row of fewer than "
+        "three training seeds holds less of the spread between training runs (one seed: none, "
+        "its interval is over episodes only), so its interval understates the uncertainty.",
         "",
     ]
     if missing:
@@ -409,12 +411,19 @@ def claims(rows: list[dict[str, Any]], deltas: Sequence[float]) -> list[str]:
             ds = [f"{d:g}" for d in deltas]
             above = [d for d in ds if afor["cfi_ci"][d][0] > r["cfi_ci"][d][1]]
             below = [d for d in ds if afor["cfi_ci"][d][1] < r["cfi_ci"][d][0]]
+            seeds = len(r.get("train_seeds", [])) if "train_seeds" in r else None
+            few = (
+                f" ({other}: {seeds} training seed{'s' * (seeds != 1)})"
+                if seeds and seeds < 3
+                else ""
+            )
             if len(above) == len(deltas):
-                verdicts.append(f"CFI above {other} at every δ: **holds**")
+                verdicts.append(f"CFI above {other} at every δ: **holds**{few}")
             else:
                 verdicts.append(
                     f"CFI above {other} at every δ: **does not hold** (clearly above at δ = "
                     f"{', '.join(above) or 'none'}; clearly below at {', '.join(below) or 'none'})"
+                    + few
                 )
         bl = by.get(("bl", f, c, n))
         if bl is not None:
