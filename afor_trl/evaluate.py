@@ -674,18 +674,24 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     return row
 
 
-@hydra.main(config_path=str(config_dir() / "tools"), config_name="evaluate", version_base=None)
-def main(cfg: DictConfig) -> None:
-    """``python -m afor_trl.evaluate [key=value ...]``; a bad value exits with status 2."""
+def run_tool(cfg: DictConfig, run: Callable[[Any, Path], Any], name: str) -> None:
+    """The body of a ``conf/tools`` command's Hydra main: validates ``cfg`` against its schema
+    and calls ``run(config, output_dir)``; a bad value is logged and exits with status 2."""
     try:
         try:
             config = OmegaConf.to_object(cfg)
         except ValueError as err:
-            raise ConfigError(f"invalid evaluate config: {err}") from None
+            raise ConfigError(f"invalid {name} config: {err}") from None
         run(config, Path(HydraConfig.get().runtime.output_dir))
     except ConfigError as err:
         log.error("%s", err)
         sys.exit(EXIT_BAD_CONFIG)
+
+
+@hydra.main(config_path=str(config_dir() / "tools"), config_name="evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """``python -m afor_trl.evaluate [key=value ...]``; a bad value exits with status 2."""
+    run_tool(cfg, run, "evaluate")
 
 
 if __name__ == "__main__":

@@ -38,8 +38,7 @@ from typing import Any
 import hydra
 import torch
 from hydra.core.config_store import ConfigStore
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from afor_trl.checkpoint import (
     BEST_CHECKPOINT_NAME,
@@ -59,6 +58,7 @@ from afor_trl.evaluate import (
     format_ci,
     lf_method,
     load_method,
+    run_tool,
     summarise,
 )
 from afor_trl.metrics import CFI_DELTAS, Episodes
@@ -72,6 +72,7 @@ __all__ = [
     "export_run",
     "find_policies",
     "policy_name",
+    "shipped_method",
     "run",
 ]
 
@@ -234,6 +235,16 @@ def export_run(run_dir: Path, folder: Path, **notes: Any) -> dict[str, Any]:
     tmp.write_text(json.dumps(manifest, indent=1))
     os.replace(tmp, manifest_path)
     return entry
+
+
+def shipped_method(
+    method: str, formation: str, folder: str | Path = "checkpoints"
+) -> Method | None:
+    """Every training seed of ``method``'s recipe policies for ``formation`` in ``folder``
+    (:func:`find_policies`), as one :class:`Method`; ``None`` when there is none."""
+    found = find_policies([Path(folder)])
+    paths = [v[0] for (m, f, _), v in sorted(found.items()) if (m, f) == (method, formation)]
+    return load_method(paths) if paths else None
 
 
 def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: Path) -> Path:
@@ -567,15 +578,7 @@ def plot_team_sizes(rows: list[dict[str, Any]], cfg: ExperimentsConfig, path: Pa
 @hydra.main(config_path=str(config_dir() / "tools"), config_name="experiments", version_base=None)
 def main(cfg: DictConfig) -> None:
     """``python -m afor_trl.experiments [key=value ...]``; a bad value exits with status 2."""
-    try:
-        try:
-            config = OmegaConf.to_object(cfg)
-        except ValueError as err:
-            raise ConfigError(f"invalid experiments config: {err}") from None
-        run(config, Path(HydraConfig.get().runtime.output_dir))
-    except ConfigError as err:
-        log.error("%s", err)
-        sys.exit(EXIT_BAD_CONFIG)
+    run_tool(cfg, run, "experiments")
 
 
 if __name__ == "__main__":

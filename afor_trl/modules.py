@@ -206,18 +206,7 @@ class AFORMessagePassing(nn.Module):
             # Functional (no in-place copy), so that torch.export and ONNX take it.
             mixing = _with_diagonal(mixing, 1.0 - diagonal)
             return self.weight(mixing @ z)
-        # Σ_j A_ij MLP(z_j − z_i) with MLP = L2 ∘ ReLU ∘ L1: L1 is affine, so its pairwise
-        # input is W1 z_j − W1 z_i + b1 (one product per robot, not per pair), and L2 is
-        # affine, so it moves out of the sum: W2 Σ_j A_ij ReLU(·) + deg_i b2. Only the ReLU
-        # and the masked sum see the [..., n, n, hidden] pairs (3× faster on CPU at n = 9).
-        first, second = self.message[0], self.message[-1]
-        u = nn.functional.linear(z, first.weight)  # [..., n, hidden]
-        hidden = (u.unsqueeze(-3) - u.unsqueeze(-2) + first.bias).relu()  # [..., i, j, hidden]
-        pooled = (adjacency.unsqueeze(-2) @ hidden).squeeze(-2)  # Σ_j A_ij hidden_ij
-        messages = nn.functional.linear(pooled, second.weight) + degree * second.bias
-        if self.normalize_by_degree:
-            messages = messages / degree.clamp_min(1.0)
-        return self.weight(z) + messages
+        return self.aggregate(z, z, adjacency)  # DGNN (its factorised message MLP)
 
     def aggregate(self, z: Tensor, received: Tensor, adjacency: Tensor) -> Tensor:
         """``h_i`` from robot ``i``'s own ``z_i`` and the embeddings it *received*:
@@ -228,10 +217,15 @@ class AFORMessagePassing(nn.Module):
         ``received`` ``[*batch, n, F]``, ``adjacency`` ``[*batch, n, n]``."""
         adjacency = adjacency.to(z.dtype)
         degree = adjacency.sum(-1, keepdim=True)
-        if self.message is not None:  # DGNN: Σ_j A_ij MLP(z'_j − z_i), as in forward
+        if self.message is not None:
+            # DGNN: Σ_j A_ij MLP(z'_j − z_i) with MLP = L2 ∘ ReLU ∘ L1. L1 is affine, so its
+            # pairwise input is W1 z'_j − W1 z_i + b1 (one product per robot, not per pair), and
+            # L2 is affine, so it moves out of the sum: W2 Σ_j A_ij ReLU(·) + deg_i b2. Only the
+            # ReLU and the masked sum see the [..., n, n, hidden] pairs (1.83× faster,
+            # benchmarks/message_passing.py).
             first, second = self.message[0], self.message[-1]
             u_self = nn.functional.linear(z, first.weight)
-            u_sent = nn.functional.linear(received, first.weight)
+            u_sent = u_self if received is z else nn.functional.linear(received, first.weight)
             hidden = (u_sent.unsqueeze(-3) - u_self.unsqueeze(-2) + first.bias).relu()
             pooled = (adjacency.unsqueeze(-2) @ hidden).squeeze(-2)
             messages = nn.functional.linear(pooled, second.weight) + degree * second.bias

@@ -19,8 +19,8 @@ from pathlib import Path
 import torch
 
 from afor_trl.decentralised import Communication
-from afor_trl.evaluate import evaluate_method, load_method, summarise
-from afor_trl.experiments import find_policies
+from afor_trl.evaluate import evaluate_method, format_ci, summarise
+from afor_trl.experiments import shipped_method
 
 REPO = Path(__file__).resolve().parent.parent
 SETTINGS = [
@@ -43,7 +43,6 @@ def main() -> None:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(1)
-    found = find_policies([REPO / "checkpoints"])
     tick = time.perf_counter()
     lines = [
         "# Decentralised execution: range, message loss, latency",
@@ -61,13 +60,10 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for name in ("afor", "dgnn"):
-        paths = [
-            v[0] for (m, f, _), v in sorted(found.items()) if m == name and f == args.formation
-        ]
-        if not paths:
+        method = shipped_method(name, args.formation, REPO / "checkpoints")
+        if method is None:
             lines.append(f"| {name} | 0 | – | no policy file in checkpoints/ | | | | |")
             continue
-        method = load_method(paths)
         for corridor in ("narrowing", "random"):
             for comm in SETTINGS:
                 scores, _ = evaluate_method(
@@ -76,10 +72,9 @@ def main() -> None:
                 r = summarise(method, args.formation, corridor, 5, scores)
                 how = "central" if comm is None else comm.describe(method.config.model.comm_radius)
                 lines.append(
-                    f"| {name} | {len(paths)} | {corridor} | {how} | {r['sr']:.1f} "
-                    f"[{r['sr_ci'][0]:.1f}, {r['sr_ci'][1]:.1f}] | {r['team_sr']:.1f} | "
-                    f"{r['cfi']['0.5']:.1f} [{r['cfi_ci']['0.5'][0]:.1f}, "
-                    f"{r['cfi_ci']['0.5'][1]:.1f}] | {r['osc_accel']:.3f} |"
+                    f"| {name} | {len(method.seeds)} | {corridor} | {how} | "
+                    f"{format_ci(r['sr'], r['sr_ci'])} | {r['team_sr']:.1f} | "
+                    f"{format_ci(r['cfi']['0.5'], r['cfi_ci']['0.5'])} | {r['osc_accel']:.3f} |"
                 )
                 print(lines[-1], flush=True)
     lines += ["", f"Evaluation took {(time.perf_counter() - tick) / 60:.1f} min.", ""]

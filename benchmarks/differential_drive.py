@@ -17,8 +17,8 @@ from pathlib import Path
 
 import torch
 
-from afor_trl.evaluate import evaluate_method, lf_method, load_method, summarise
-from afor_trl.experiments import find_policies
+from afor_trl.evaluate import evaluate_method, format_ci, lf_method, summarise
+from afor_trl.experiments import shipped_method
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -29,7 +29,6 @@ def main() -> None:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(1)
-    found = find_policies([REPO / "checkpoints"])
     tick = time.perf_counter()
     lines = [
         "# Holonomic-trained policies on differential-drive robots",
@@ -46,12 +45,10 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for formation in ("circle", "wedge", "line"):
-        paths = [
-            found[("afor", formation, s)][0] for s in (0, 1, 2) if ("afor", formation, s) in found
-        ]
+        afor = shipped_method("afor", formation, REPO / "checkpoints")
         for corridor in ("narrowing", "random"):
             for drive in ("holonomic", "differential"):
-                for method in (load_method(paths), lf_method(formation, 5)):
+                for method in (afor, lf_method(formation, 5)):
                     method.config.env.drive = drive
                     scores, _ = evaluate_method(
                         method, formation, corridor, 5, episodes=args.episodes
@@ -59,9 +56,8 @@ def main() -> None:
                     r = summarise(method, formation, corridor, 5, scores)
                     lines.append(
                         f"| {formation} | {r['method']} ({len(r['train_seeds']) or '–'} seeds) | "
-                        f"{corridor} | {drive} | {r['sr']:.1f} [{r['sr_ci'][0]:.1f}, "
-                        f"{r['sr_ci'][1]:.1f}] | {r['team_sr']:.1f} | {r['cfi']['0.5']:.1f} "
-                        f"[{r['cfi_ci']['0.5'][0]:.1f}, {r['cfi_ci']['0.5'][1]:.1f}] | "
+                        f"{corridor} | {drive} | {format_ci(r['sr'], r['sr_ci'])} | "
+                        f"{r['team_sr']:.1f} | {format_ci(r['cfi']['0.5'], r['cfi_ci']['0.5'])} | "
                         f"{r['osc_accel']:.3f} |"
                     )
                     print(lines[-1], flush=True)

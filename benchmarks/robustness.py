@@ -19,8 +19,8 @@ from pathlib import Path
 
 import torch
 
-from afor_trl.evaluate import Perturbation, evaluate_method, load_method, summarise
-from afor_trl.experiments import find_policies
+from afor_trl.evaluate import Perturbation, evaluate_method, format_ci, summarise
+from afor_trl.experiments import shipped_method
 
 REPO = Path(__file__).resolve().parent.parent
 PERTURBATIONS = [
@@ -41,7 +41,6 @@ def main() -> None:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(1)
-    found = find_policies([REPO / "checkpoints"])
     tick = time.perf_counter()
     lines = [
         "# Robustness: noise and a robot that stops",
@@ -61,10 +60,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for formation in args.formations:
-        paths = [
-            found[("afor", formation, s)][0] for s in (0, 1, 2) if ("afor", formation, s) in found
-        ]
-        method = load_method(paths)
+        method = shipped_method("afor", formation, REPO / "checkpoints")
         for corridor in ("narrowing", "random"):
             base = None
             for perturbation in PERTURBATIONS:
@@ -79,8 +75,8 @@ def main() -> None:
                 r = summarise(method, formation, corridor, 5, scores)
                 base = base or r
                 lines.append(
-                    f"| {formation} | {corridor} | {perturbation.describe()} | {r['sr']:.1f} "
-                    f"[{r['sr_ci'][0]:.1f}, {r['sr_ci'][1]:.1f}] | {r['sr'] - base['sr']:+.1f} | "
+                    f"| {formation} | {corridor} | {perturbation.describe()} | "
+                    f"{format_ci(r['sr'], r['sr_ci'])} | {r['sr'] - base['sr']:+.1f} | "
                     f"{r['team_sr']:.1f} | {r['cfi']['0.5']:.1f} | "
                     f"{r['cfi']['0.5'] - base['cfi']['0.5']:+.1f} | {r['osc_accel']:.3f} |"
                 )

@@ -585,7 +585,6 @@ class CorridorFormationSim:
             _v=0.0,
             _wall_vec=wall_vec.permute(2, 1, 0),
             _wall_dist=wall_dist.t(),
-            _theta=torch.atan2(self.start_heading[idx, 1], self.start_heading[idx, 0])[None, :],
             _reached=False,
             _waypoint=0,
             _robot_hit=False,
@@ -593,6 +592,9 @@ class CorridorFormationSim:
             _reward=0.0,
             steps=0,
         )
+        if self._drive is not None:  # headings along the corridor's entry
+            heading = self.start_heading[idx]
+            self._assign(idx, _theta=torch.atan2(heading[:, 1], heading[:, 0])[None, :])
         self._terms = {k: t.index_fill(-1, idx, 0.0) for k, t in self._terms.items()}
         self._cache = {}
 

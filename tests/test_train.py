@@ -354,16 +354,13 @@ def test_cli_bad_value_exits_with_its_message(tmp_path):
     assert "Traceback" not in done.stderr
 
 
-def test_cli_ctrl_c_writes_a_usable_checkpoint(tmp_path):
-    run_dir = tmp_path / "run"
-    overrides = [*SMOKE, "train.total_frames=400000", "train.checkpoint_every=100000"]
+def signal_after_two_iterations(
+    command: list[str], cwd: Path, run_dir: Path, signum: int
+) -> tuple[int, str, str]:
+    """Runs ``command``, sends it ``signum`` once two iterations are logged, and returns its
+    exit status, stdout and stderr."""
     proc = subprocess.Popen(
-        cli(*overrides, "train.eval_every=0", f"hydra.run.dir={run_dir}"),
-        cwd=tmp_path,
-        env=cli_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        command, cwd=cwd, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     try:
         deadline = time.monotonic() + 90
@@ -371,11 +368,19 @@ def test_cli_ctrl_c_writes_a_usable_checkpoint(tmp_path):
             if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 2:
                 break
             time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
+        proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode == 130, stderr[-3000:]
+    return proc.returncode, stdout, stderr
+
+
+def test_cli_ctrl_c_writes_a_usable_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = [*SMOKE, "train.total_frames=400000", "train.checkpoint_every=100000"]
+    command = cli(*overrides, "train.eval_every=0", f"hydra.run.dir={run_dir}")
+    returncode, _, stderr = signal_after_two_iterations(command, tmp_path, run_dir, signal.SIGINT)
+    assert returncode == 130, stderr[-3000:]
     assert "Traceback" not in stderr
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     # The iteration under way when the signal came, finished and saved with every logged row.
@@ -392,25 +397,10 @@ def test_cli_sigterm_checkpoints_and_the_same_command_goes_on(tmp_path):
     command = cli(
         *overrides, "train.eval_every=0", "train.test_episodes=0", f"hydra.run.dir={run_dir}"
     )
-    proc = subprocess.Popen(
-        command,
-        cwd=tmp_path,
-        env=cli_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    returncode, stdout, stderr = signal_after_two_iterations(
+        command, tmp_path, run_dir, signal.SIGTERM
     )
-    try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            if (run_dir / "metrics.csv").exists() and len(read_metrics(run_dir)) >= 2:
-                break
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode == 143, stderr[-3000:]
+    assert returncode == 143, stderr[-3000:]
     logged = stdout + stderr + (run_dir / "train.log").read_text()
     assert "SIGTERM: stopping after this iteration" in logged and "Traceback" not in stderr
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
