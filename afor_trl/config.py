@@ -190,6 +190,7 @@ class CorridorConfig:
     bend: float | None = None
     vertices: int | None = None
     difficulty: float | None = None
+    open_curriculum: bool | None = None
     path: str | None = None  # name=file: a YAML/JSON corridor file (afor_trl.files)
 
     def __post_init__(self) -> None:

@@ -51,7 +51,10 @@ class RandomCorridorConfig:
     ``ramp_length``. Parts may overlap (a longer narrow stretch). Where a bend is tight, the
     width is capped at 1.8 × the local radius of curvature, so that walls never fold.
     ``difficulty`` in [0, 1] moves every narrow part's width from the open width (0) to its
-    drawn value (1): a curriculum knob.
+    drawn value (1): a curriculum knob. With ``open_curriculum`` it also lifts the open width
+    below the team's nominal width + ``open_margin`` towards that width by ``1 − difficulty``,
+    so that at difficulty 0 every team fits without squeezing (a line of 9 is 4.26 m wide, the
+    open parts start at 1.2 m); at difficulty 1 both draw the same corridors.
     """
 
     length: tuple[float, float] = (2.5, 5.0)
@@ -65,6 +68,7 @@ class RandomCorridorConfig:
     bend: float = 0.11
     vertices: int = 25
     difficulty: float = 1.0
+    open_curriculum: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -107,6 +111,8 @@ class RandomCorridorConfig:
             )
         if not isinstance(self.vertices, int) or self.vertices < 8:
             raise ValueError(f"vertices must be an integer >= 8, got {self.vertices!r}")
+        if not isinstance(self.open_curriculum, bool):
+            raise ValueError(f"open_curriculum must be true or false, got {self.open_curriculum!r}")
 
 
 @dataclass
@@ -186,6 +192,9 @@ def random_corridor(
     if team is not None:
         open_hi = max(open_hi, 2 * team.half_width + params.open_margin)
     open_ctrl = u(params.open_width[0], open_hi, n, 2)
+    if params.open_curriculum and team is not None and params.difficulty < 1:
+        fit = 2 * team.half_width + params.open_margin
+        open_ctrl = open_ctrl + (1 - params.difficulty) * (fit - open_ctrl).clamp_min(0)
     width = open_ctrl[:, :1] + (open_ctrl[:, 1:] - open_ctrl[:, :1]) * t  # [n, K - 2]
     parts_hi = params.narrow_parts[1]
     count = torch.randint(

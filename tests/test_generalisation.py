@@ -19,7 +19,7 @@ from afor_trl.config import MAX_SEED, MAX_TASKS, ConfigError, compose_config, va
 from afor_trl.evaluation import SPLITS, TASK_STRIDE, make_env, split_seed, user_corridor
 from afor_trl.train import make_tasks, train
 from envs import CorridorFormationSim, RandomCorridorConfig
-from envs.presets import _cap_to_curvature, random_corridor
+from envs.presets import TeamExtent, _cap_to_curvature, random_corridor
 
 SMOKE = ["train=smoke", "env.max_steps=30"]
 SMALL_MODEL = ["model.encoder_cells=[16,16,16]", "model.latent_dim=16", "model.head_cells=16"]
@@ -77,6 +77,26 @@ def test_difficulty_moves_narrow_parts_from_open_to_drawn():
     torch.testing.assert_close(half, 0.5 * (easy + hard))
 
 
+def test_the_open_curriculum_fits_the_team_at_difficulty_0_and_changes_nothing_at_1():
+    team = TeamExtent(front=0.2, back=0.2, half_width=2.13)  # a line of 9
+    fit = 2 * team.half_width + 0.3
+
+    def widths(**fields):
+        params = RandomCorridorConfig(bend=0.0, open_margin=0.3, **fields)
+        return random_corridor(
+            256, torch.Generator().manual_seed(0), "cpu", params=params, team=team
+        )[1]
+
+    assert widths(difficulty=0.0).min() < 1.3  # without it, open parts as narrow as 1.2 m
+    torch.testing.assert_close(
+        widths(difficulty=0.0, open_curriculum=True), torch.full((256, 25), fit)
+    )
+    half = widths(difficulty=0.5, open_curriculum=True)
+    assert half.min() >= 0.5 * (0.7 + 1.2) - 1e-5 and half.max() <= fit + 1e-5
+    assert (half > widths(difficulty=0.5) - 1e-6).all()  # only ever wider
+    assert torch.equal(widths(difficulty=1.0, open_curriculum=True), widths(difficulty=1.0))
+
+
 def test_open_width_reaches_past_a_wide_team_and_bends_cap_widths():
     sim = CorridorFormationSim(64, 9, "line", "random", seed=0)  # 4.26 m wide
     assert sim.corridor.widths.max() > 2.6 + 0.1
@@ -101,6 +121,7 @@ def test_open_width_reaches_past_a_wide_team_and_bends_cap_widths():
         ({"bend": 0.3}, "bend"),
         ({"vertices": 4}, "vertices"),
         ({"open_width": (float("nan"), 2.0)}, "open_width"),
+        ({"open_curriculum": "yes"}, "open_curriculum must be true or false"),
     ],
 )
 def test_bad_distributions_are_refused_naming_the_field(fields, message):
@@ -405,6 +426,37 @@ def test_the_generalisation_report_gathers_runs_and_exports_policies(multi_run, 
     assert run["formations"] == ["wedge", "line"] and run["frames"] == 1200
     text = module.report({"smoke": [run]}, 2, [3, 5])
     assert "| wedge | random (held-out draws) |" in text and "| line | narrowing |" in text
+
+
+def test_the_comparison_of_two_settings_marks_only_separated_seeds(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "compare_generalisation", REPO / "benchmarks" / "compare_generalisation.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+    def runs(srs_by_cell):  # srs_by_cell: {(corridor, n): [SR of seed 0, seed 1, ...]}
+        seeds = len(next(iter(srs_by_cell.values())))
+        return [
+            {
+                "seed": s,
+                "cells": [
+                    {"corridor": c, "n_robots": n, "sr": v[s]} for (c, n), v in srs_by_cell.items()
+                ],
+            }
+            for s in range(seeds)
+        ]
+
+    base = {"wedge": runs({("random", 5): [0.5, 0.6, 0.7], ("bridge", 5): [0.2, 0.3, 0.4]})}
+    new = {"wedge": runs({("random", 5): [0.8, 0.9, 0.75], ("bridge", 5): [0.1, 0.35, 0.5]})}
+    text = module.compare(base, new, "default", "rc3")
+    assert "| random | 5 | 60.0 (50 60 70) | 81.7 (80 90 75) | +21.7 | separated, higher |" in text
+    assert "| bridge | 5 | 30.0 (20 30 40) | 31.7 (10 35 50) | +1.7 | overlapping |" in text
+    assert "rc3 higher in 2 of 2" in text
+    with pytest.raises(SystemExit, match="no label in both"):
+        module.compare(base, {"line": new["wedge"]}, "a", "b")
 
 
 def test_the_shipped_policies_load_and_act():

@@ -13,3 +13,4 @@ step_fraction: 0.5  # share of narrow parts with abrupt ends (steps) instead of 
 bend: 0.11  # bend amplitude, a fraction of the length (widths capped at 1.8 × curvature radius)
 vertices: 25  # centreline vertices (steps are one vertex spacing long)
 difficulty: 1.0  # 0: no narrow parts .. 1: their drawn widths (train.curriculum moves it)
+open_curriculum: false  # true: below difficulty 1, open parts narrower than the team widen too
