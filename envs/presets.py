@@ -188,12 +188,10 @@ def random_corridor(
     y = span * (t - 0.5)
     along = span * t  # arc length along the (mildly bent) centreline, approximately
 
-    open_hi = params.open_width[1]
-    if team is not None:
-        open_hi = max(open_hi, 2 * team.half_width + params.open_margin)
+    fit = None if team is None else 2 * team.half_width + params.open_margin
+    open_hi = params.open_width[1] if fit is None else max(params.open_width[1], fit)
     open_ctrl = u(params.open_width[0], open_hi, n, 2)
-    if params.open_curriculum and team is not None and params.difficulty < 1:
-        fit = 2 * team.half_width + params.open_margin
+    if params.open_curriculum and fit is not None:
         open_ctrl = open_ctrl + (1 - params.difficulty) * (fit - open_ctrl).clamp_min(0)
     width = open_ctrl[:, :1] + (open_ctrl[:, 1:] - open_ctrl[:, :1]) * t  # [n, K - 2]
     parts_hi = params.narrow_parts[1]
