@@ -37,6 +37,7 @@ from afor_trl.config import ConfigError, config_with_overrides, validate
 from afor_trl.evaluation import formation_template, make_env, split_seed
 from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
 from envs import FEATURES
+from envs.scenario import RAY_FEATURES
 
 __all__ = ["ExportedPolicy", "export_policy", "main"]
 
@@ -62,6 +63,12 @@ FEATURE_DOCS = {
         "world",
         "range to the nearest wall along n_rays directions at angles 2πk/n_rays from +y "
         "towards +x (k = 0 points along +y), capped at ray_range",
+    ),
+    "teammate_sectors": (
+        "m",
+        "world",
+        "centre distance to the nearest teammate in each of n_rays equal sectors, sector k "
+        "centred on ray k (angles 2πk/n_rays from +y towards +x), capped at ray_range",
     ),
 }
 
@@ -200,7 +207,7 @@ def export_policy(
     features = []
     for name in config.env.features:
         units, frame, meaning = FEATURE_DOCS[name]
-        size = config.env.n_rays if name == "rays" else FEATURES[name]
+        size = config.env.n_rays if name in RAY_FEATURES else FEATURES[name]
         features.append(
             {"name": name, "size": size, "units": units, "frame": frame, "meaning": meaning}
         )

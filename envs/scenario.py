@@ -34,7 +34,10 @@ FEATURES = {
     "teammate_vector": 2,  # to the nearest teammate's centre (zero for a team of one)
     "in_corridor": 1,
     "rays": None,  # n_rays
+    "teammate_sectors": None,  # n_rays: nearest teammate per sector around the rays
 }
+# Features whose size is cfg.n_rays.
+RAY_FEATURES = ("rays", "teammate_sectors")
 FEATURE_SETS = {
     "paper": ("position", "velocity", "goal", "wall_distance"),
     "invariant": (
@@ -161,8 +164,9 @@ class ScenarioConfig:
         bad = [f for f in self.features if f not in FEATURES]
         if bad or not self.features:
             raise ValueError(f"unknown features {bad}; allowed: {sorted(FEATURES)}")
-        if "rays" in self.features and self.n_rays == 0:
-            raise ValueError("feature 'rays' needs n_rays > 0")
+        for f in RAY_FEATURES:
+            if f in self.features and self.n_rays == 0:
+                raise ValueError(f"feature {f!r} needs n_rays > 0")
 
 
 def _check_keys(options: dict, cls, what: str) -> dict:
@@ -395,7 +399,7 @@ class CorridorFormationSim:
         self._pair_w = pair_w.to(dev)[:, :, None].expand(n, n, B).contiguous()
         self._weights = {k: w for k, w in self.cfg.reward.weights().items() if w}
         self.obs_dim = sum(
-            self.cfg.n_rays if f == "rays" else FEATURES[f] for f in self.cfg.features
+            self.cfg.n_rays if f in RAY_FEATURES else FEATURES[f] for f in self.cfg.features
         )
 
     # ---------------------------------------------------------------------------------------
@@ -812,6 +816,8 @@ class CorridorFormationSim:
             return self._teammate_vector()
         if name == "in_corridor":
             return self._in_corridor().float().unsqueeze(0)
+        if name == "teammate_sectors":
+            return self._teammate_sectors()
         return self._walls.ray_ranges(self._p, self.cfg.ray_range)
 
     def _teammate_vector(self) -> Tensor:
@@ -820,6 +826,24 @@ class CorridorFormationSim:
             return torch.zeros_like(self._p)
         nearest = (self._pair_d2(self._p) + self._self_pair).argmin(dim=1)  # [n, B]
         return self._p.gather(1, nearest.expand(2, -1, -1)) - self._p
+
+    def _teammate_sectors(self) -> Tensor:
+        """``[R, n, B]`` centre distance from each robot to its nearest teammate in each of
+        ``R = n_rays`` equal world-frame sectors, sector ``r`` centred on ray ``r`` (the first
+        along +y, clockwise like the rays); ``ray_range`` where a sector holds no teammate
+        that near. Unlike rays, a sector sees every teammate in range, however small it
+        looks from the robot."""
+        R, cap = self.cfg.n_rays, self.cfg.ray_range
+        rel = self._p.unsqueeze(1) - self._p.unsqueeze(2)  # [2, i, j, B]: p_j − p_i
+        d = (rel[0] * rel[0] + rel[1] * rel[1]).sqrt_()
+        # Bearing clockwise from +y (ray r at 2πr/R), shifted by half a sector so that
+        # sector r is [2π(r − ½)/R, 2π(r + ½)/R).
+        bearing = torch.atan2(rel[0], rel[1]).add_(math.pi / R).remainder_(2 * math.pi)
+        sector = bearing.mul_(R / (2 * math.pi)).long().clamp_(max=R - 1)  # [i, j, B]
+        d = d.masked_fill_(self._self_pair.bool(), cap).clamp_(max=cap)
+        out = torch.full((R, *d.shape), cap, device=d.device)
+        out.scatter_(0, sector.unsqueeze(0), d.unsqueeze(0))
+        return out.amin(dim=2)
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,

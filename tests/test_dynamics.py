@@ -373,6 +373,7 @@ def test_seed_then_reset_repeats_the_start() -> None:
         ({"features": "fancy"}, r"fancy.*invariant"),
         ({"features": ("position", "smell")}, r"smell.*position"),
         ({"features": ("rays",)}, "n_rays"),
+        ({"features": ("teammate_sectors",)}, "teammate_sectors"),
         ({"n_rays": -1}, "n_rays"),
     ],
 )

@@ -102,6 +102,55 @@ def test_teammate_vector_points_at_the_nearest_teammate() -> None:
     torch.testing.assert_close(sim.observation(), nearest)
 
 
+def test_teammate_sectors_by_hand() -> None:
+    # Four sectors centred on +y, +x, −y, −x (the rays' order), each 90° wide.
+    sim = CorridorFormationSim(
+        1, 4, "line", "narrowing", seed=0, n_rays=4, ray_range=2.0, features=["teammate_sectors"]
+    )
+    sim.pos = torch.tensor([[[0.0, -2.0], [0.5, -2.0], [0.0, -1.4], [0.3, -1.2]]])
+    obs = sim.observation()[0]
+    # Robot 0: robot 2 ahead (+y, 0.6 m; robot 3 at 20.6° from +y is in that sector but
+    # farther), robot 1 to the right (+x, 0.5 m), nothing behind or to the left.
+    torch.testing.assert_close(obs[0], torch.tensor([0.6, 0.5, 2.0, 2.0]))
+    # Robot 1: robots 2 (40° from +y towards −x, 0.78 m) and 3 (14°, 0.82 m) both in the +y
+    # sector, the nearer one counts; robot 0 to the left.
+    torch.testing.assert_close(obs[1], torch.tensor([math.hypot(0.5, 0.6), 2.0, 2.0, 0.5]))
+    capped = CorridorFormationSim(
+        1, 2, "line", "narrowing", seed=0, n_rays=4, ray_range=1.0, features=["teammate_sectors"]
+    )
+    capped.pos = torch.tensor([[[0.0, -2.0], [0.0, -0.5]]])  # 1.5 m apart: beyond the range
+    assert capped.observation().tolist() == [[[1.0] * 4] * 2]
+
+
+def test_teammate_sectors_match_a_brute_force_reference() -> None:
+    sim = CorridorFormationSim(
+        3,
+        6,
+        "wedge",
+        "random",
+        seed=4,
+        n_rays=8,
+        ray_range=1.5,
+        features=["velocity", "teammate_sectors"],
+    )
+    for _ in range(5):
+        sim.step(torch.rand(3, 6, 2, generator=torch.Generator().manual_seed(1)) - 0.5)
+    obs = sim.observation()[..., 2:]
+    assert obs.shape == (3, 6, 8)
+    expected = torch.full((3, 6, 8), 1.5)
+    for b in range(3):
+        for i in range(6):
+            for j in range(6):
+                if i == j:
+                    continue
+                dx, dy = (sim.pos[b, j] - sim.pos[b, i]).tolist()
+                angle = math.atan2(dx, dy) % (2 * math.pi)  # clockwise from +y
+                k = round(angle / (2 * math.pi / 8)) % 8
+                expected[b, i, k] = min(expected[b, i, k], math.hypot(dx, dy))
+    torch.testing.assert_close(obs, expected, atol=1e-5, rtol=0)
+    assert sim.obs_dim == 10
+
+
 def test_ray_distances_in_a_straight_corridor() -> None:
     sim = CorridorFormationSim(
         1, 2, "line", STRAIGHT, seed=0, n_rays=4, ray_range=5.0, features=("position", "rays")

@@ -459,6 +459,37 @@ def test_the_comparison_of_two_settings_marks_only_separated_seeds(tmp_path):
         module.compare(base, {"line": new["wedge"]}, "a", "b")
 
 
+def test_the_failure_breakdown_measures_corridors_and_splits_every_episode():
+    import importlib.util
+
+    from envs import Corridor
+
+    spec = importlib.util.spec_from_file_location(
+        "failures_by_width", REPO / "benchmarks" / "failures_by_width.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    # An L: 2 m up, then 1 m right (one quarter turn), widths 1.2, 0.8, 1.0 m.
+    corridor = Corridor.from_centreline(
+        torch.tensor([[0.0, -1.0], [0.0, 1.0], [1.0, 1.0]]),
+        torch.tensor([1.2, 0.8, 1.0]),
+        world=(-3.0, 3.0, -3.0, 3.0),
+    )
+    width, turn, length = module.corridor_shape(corridor)
+    assert width.tolist() == pytest.approx([0.8])
+    assert turn.tolist() == pytest.approx([math.pi / 2])
+    assert length.tolist() == pytest.approx([3.0])
+    from afor_trl.evaluate import load_method
+
+    method = load_method([REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt"])
+    rows = module.rows_for(method, "wedge", 3, episodes=6, block=7)
+    counts = [int(r.split("|")[3]) for r in rows]
+    # All, then widths, terciles of turning and halves of length: each split covers every
+    # episode once.
+    assert counts[0] == 6 and sum(counts[1:6]) == 6 and sum(counts[6:9]) == 6
+    assert sum(counts[9:11]) == 6
+
+
 def test_the_shipped_policies_load_and_act():
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 

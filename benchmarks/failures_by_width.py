@@ -1,0 +1,93 @@
+"""Where a policy fails on held-out random corridors: SR by the corridor's narrowest width,
+its total turning and its length.
+
+    python benchmarks/failures_by_width.py checkpoints/afor_wedge_n3-5-7-9_random_s0.pt \
+        --formation wedge --sizes 5 9 --episodes 200 --out results/failures_by_width.md
+
+Episodes come from the test split (``afor_trl.evaluate.evaluate_method``, deterministic policy,
+``--block`` selects a seed block other than the reported cells'). Per team size: robot SR,
+robots at their goal, team success and time-outs, then the same split by the narrowest free
+width of the corridor (wall to wall, m), by its total turning (terciles) and by its length
+(halves).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from afor_trl.evaluate import evaluate_method, load_method
+
+WIDTH_BINS = ((0.0, 0.8), (0.8, 0.95), (0.95, 1.1), (1.1, 1.4), (1.4, float("inf")))
+
+
+def corridor_shape(corridor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``[E]`` narrowest width, total turning (rad) and length (m) of each episode's corridor."""
+    seg = corridor.centreline[:, 1:] - corridor.centreline[:, :-1]
+    heading = torch.atan2(seg[..., 1], seg[..., 0])
+    turn = (heading[:, 1:] - heading[:, :-1]).abs().sum(1)
+    return corridor.widths.min(1).values, turn, seg.norm(dim=-1).sum(1)
+
+
+def rows_for(method, formation: str, n: int, episodes: int, block: int) -> list[str]:
+    _, ep = evaluate_method(method, formation, "random", n, episodes=episodes, seed=block)
+    width, turn, length = corridor_shape(ep.corridor)
+    sr = ep.success.float().mean(1)
+    arrived = (ep.arrived_at >= 0).float().mean(1)
+    team = ep.success.all(1).float()
+    timeout = (ep.steps >= method.config.env.max_steps).float()
+
+    def row(label: str, keep: torch.Tensor) -> str:
+        k = int(keep.sum())
+        if k == 0:
+            return f"| {n} | {label} | 0 | | | | |"
+        return (
+            f"| {n} | {label} | {k} | {100 * sr[keep].mean():.1f} | "
+            f"{100 * arrived[keep].mean():.1f} | {100 * team[keep].mean():.1f} | "
+            f"{100 * timeout[keep].mean():.1f} |"
+        )
+
+    out = [row("all", torch.ones_like(sr, dtype=torch.bool))]
+    for lo, hi in WIDTH_BINS:
+        out.append(row(f"narrowest width [{lo:g}, {hi:g}) m", (width >= lo) & (width < hi)))
+    q1, q2 = turn.quantile(torch.tensor([1 / 3, 2 / 3])).tolist()
+    out.append(row(f"turning < {q1:.2f} rad", turn < q1))
+    out.append(row(f"turning {q1:.2f}–{q2:.2f} rad", (turn >= q1) & (turn < q2)))
+    out.append(row(f"turning ≥ {q2:.2f} rad", turn >= q2))
+    mid = float(length.median())
+    out.append(row(f"length < {mid:.2f} m", length < mid))
+    out.append(row(f"length ≥ {mid:.2f} m", length >= mid))
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("policy", type=Path, help="a policy file or checkpoint")
+    p.add_argument("--formation", required=True)
+    p.add_argument("--sizes", type=int, nargs="+", default=[5, 9])
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--block", type=int, default=7, help="test-split seed block")
+    p.add_argument("--out", type=Path, help="append the table to this markdown file")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    method = load_method([args.policy])
+    lines = [
+        f"`{args.policy}`, {args.formation}, {args.episodes} test-split episodes per size "
+        f"(block {args.block}), deterministic policy; %:",
+        "",
+        "| n | corridors | episodes | SR | at goal | team success | time-outs |",
+        "|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    for n in args.sizes:
+        lines += rows_for(method, args.formation, n, args.episodes, args.block)
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        with args.out.open("a") as f:
+            f.write("\n" + text)
+
+
+if __name__ == "__main__":
+    main()
