@@ -36,8 +36,7 @@ from afor_trl.checkpoint import load_policy
 from afor_trl.config import ConfigError, config_with_overrides, validate
 from afor_trl.evaluation import formation_template, make_env, split_seed
 from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
-from envs import FEATURES
-from envs.scenario import RAY_FEATURES
+from envs.scenario import feature_size
 
 __all__ = ["ExportedPolicy", "export_policy", "main"]
 
@@ -207,7 +206,7 @@ def export_policy(
     features = []
     for name in config.env.features:
         units, frame, meaning = FEATURE_DOCS[name]
-        size = config.env.n_rays if name in RAY_FEATURES else FEATURES[name]
+        size = feature_size(name, config.env.n_rays)
         features.append(
             {"name": name, "size": size, "units": units, "frame": frame, "meaning": meaning}
         )

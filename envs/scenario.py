@@ -38,6 +38,13 @@ FEATURES = {
 }
 # Features whose size is cfg.n_rays.
 RAY_FEATURES = ("rays", "teammate_sectors")
+
+
+def feature_size(name: str, n_rays: int) -> int:
+    """The number of observation entries of feature ``name`` (see :data:`FEATURES`)."""
+    return n_rays if name in RAY_FEATURES else FEATURES[name]
+
+
 FEATURE_SETS = {
     "paper": ("position", "velocity", "goal", "wall_distance"),
     "invariant": (
@@ -398,9 +405,7 @@ class CorridorFormationSim:
         pair_w = pair_mask.float() / pair_mask.sum(-1, keepdim=True).clamp_min(1)
         self._pair_w = pair_w.to(dev)[:, :, None].expand(n, n, B).contiguous()
         self._weights = {k: w for k, w in self.cfg.reward.weights().items() if w}
-        self.obs_dim = sum(
-            self.cfg.n_rays if f in RAY_FEATURES else FEATURES[f] for f in self.cfg.features
-        )
+        self.obs_dim = sum(feature_size(f, self.cfg.n_rays) for f in self.cfg.features)
 
     # ---------------------------------------------------------------------------------------
     # public views, batch first
@@ -840,7 +845,7 @@ class CorridorFormationSim:
         # sector r is [2π(r − ½)/R, 2π(r + ½)/R).
         bearing = torch.atan2(rel[0], rel[1]).add_(math.pi / R).remainder_(2 * math.pi)
         sector = bearing.mul_(R / (2 * math.pi)).long().clamp_(max=R - 1)  # [i, j, B]
-        d = d.masked_fill_(self._self_pair.bool(), cap).clamp_(max=cap)
+        d = d.add_(self._self_pair).clamp_(max=cap)  # a robot is no teammate of its own
         out = torch.full((R, *d.shape), cap, device=d.device)
         out.scatter_(0, sector.unsqueeze(0), d.unsqueeze(0))
         return out.amin(dim=2)
