@@ -57,6 +57,12 @@ FEATURE_DOCS = {
     "slot_offset": ("m", "team", "the robot's offset in the formation template"),
     "teammate_vector": ("m", "world", "vector to the nearest teammate's centre"),
     "in_corridor": ("-", "-", "1 between the corridor's entry and exit, else 0"),
+    "blocked": (
+        "-",
+        "-",
+        "two flags, 1 where the robot's last move was blocked by a teammate / by a wall "
+        "(a bump sensor's reading), 0 otherwise and after a reset",
+    ),
     "rays": (
         "m",
         "world",

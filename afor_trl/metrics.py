@@ -338,6 +338,8 @@ class Episodes:
         valid: ``[E, T]`` bool, the steps of each episode.
         success: ``[E, n]`` bool: at the goal at the end, with no collision event in between.
         arrived_at: ``[E, n]`` long: the step at which each robot first reached its goal, or −1.
+        robot_hit: ``[E, n]`` bool: a blocked robot–robot move (a collision event) in the episode.
+        wall_hit: ``[E, n]`` bool: a blocked robot–wall move in the episode.
         corridor: the episodes' corridors (batch ``E``).
         goal: ``[E, n, 2]`` the robots' goals.
         template: ``[n, 2]`` formation offsets in the team frame.
@@ -349,6 +351,8 @@ class Episodes:
     valid: Tensor
     success: Tensor
     arrived_at: Tensor
+    robot_hit: Tensor
+    wall_hit: Tensor
     corridor: Corridor
     goal: Tensor
     template: Tensor
@@ -383,7 +387,7 @@ def collect_episodes(
     corridor = Corridor(*(getattr(corridor, f.name).clone() for f in fields(Corridor)))
     goal = sim.goal.clone()
     positions = [td.get(("agents", "position")).clone()]
-    done, at_goal, collided = [], [], []
+    done, at_goal, robot_hit, wall_hit = [], [], [], []
     ended = torch.zeros(E, dtype=torch.bool, device=sim.device)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(max_steps):
@@ -393,8 +397,8 @@ def collect_episodes(
             done.append(nxt.get("done").reshape(E).clone())
             info = nxt.get(("agents", "info"))
             at_goal.append(info.get("at_goal").squeeze(-1).clone())
-            hit = info.get(COLLISION_FLAGS[0]) | info.get(COLLISION_FLAGS[1])
-            collided.append(hit.squeeze(-1).clone())
+            robot_hit.append(info.get(COLLISION_FLAGS[0]).squeeze(-1).clone())
+            wall_hit.append(info.get(COLLISION_FLAGS[1]).squeeze(-1).clone())
             ended |= done[-1]
             if ended.all():
                 break
@@ -404,15 +408,18 @@ def collect_episodes(
     done_t = torch.stack(done, 1)  # [E, T]
     valid = (done_t.long().cumsum(-1) - done_t.long()) == 0
     at_goal_t = torch.stack(at_goal, 1) & valid.unsqueeze(-1)  # [E, T, n]
-    collided_t = (torch.stack(collided, 1) & valid.unsqueeze(-1)).any(1)
+    robot_hit_t = (torch.stack(robot_hit, 1) & valid.unsqueeze(-1)).any(1)
+    wall_hit_t = (torch.stack(wall_hit, 1) & valid.unsqueeze(-1)).any(1)
     T = done_t.shape[1]
     first = torch.where(at_goal_t, torch.arange(T, device=sim.device).view(1, T, 1), T).amin(1)
     arrived_at = torch.where(first < T, first, torch.full_like(first, -1))
     return Episodes(
         position=torch.stack(positions, 1),
         valid=valid,
-        success=at_goal_t.any(1) & ~collided_t,
+        success=at_goal_t.any(1) & ~(robot_hit_t | wall_hit_t),
         arrived_at=arrived_at,
+        robot_hit=robot_hit_t,
+        wall_hit=wall_hit_t,
         corridor=corridor,
         goal=goal,
         template=sim.offsets.clone(),

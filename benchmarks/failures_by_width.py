@@ -6,14 +6,16 @@ its total turning and its length.
 
 Episodes come from the test split (``afor_trl.evaluate.evaluate_method``, deterministic policy,
 ``--block`` selects a seed block other than the reported cells'). Per team size: robot SR,
-robots at their goal, team success and time-outs, then the same split by the narrowest free
-width of the corridor (wall to wall, m), by its total turning (terciles) and by its length
-(halves).
+robots at their goal, robots with a robot–robot or a wall collision event (either fails a
+robot that reaches its goal), team success and time-outs, then the same split by the narrowest
+free width of the corridor (wall to wall, m), by its total turning (terciles) and by its length
+(halves). ``--max-steps`` lengthens the episodes, to tell slow teams from stuck ones.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import torch
@@ -38,15 +40,18 @@ def rows_for(method, formation: str, n: int, episodes: int, block: int) -> list[
     arrived = (ep.arrived_at >= 0).float().mean(1)
     team = ep.success.all(1).float()
     timeout = (ep.steps >= method.config.env.max_steps).float()
+    robot_hit = ep.robot_hit.float().mean(1)
+    wall_hit = ep.wall_hit.float().mean(1)
 
     def row(label: str, keep: torch.Tensor) -> str:
         k = int(keep.sum())
         if k == 0:
-            return f"| {n} | {label} | 0 | | | | |"
+            return f"| {n} | {label} | 0 |" + " |" * 6
+        figures = (sr, arrived, robot_hit, wall_hit, team, timeout)
         return (
-            f"| {n} | {label} | {k} | {100 * sr[keep].mean():.1f} | "
-            f"{100 * arrived[keep].mean():.1f} | {100 * team[keep].mean():.1f} | "
-            f"{100 * timeout[keep].mean():.1f} |"
+            f"| {n} | {label} | {k} | "
+            + " | ".join(f"{100 * x[keep].mean():.1f}" for x in figures)
+            + " |"
         )
 
     out = [row("all", torch.ones_like(sr, dtype=torch.bool))]
@@ -69,16 +74,29 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 9])
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--block", type=int, default=7, help="test-split seed block")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        help="episode limit (default: the policy's env.max_steps); a longer one tells "
+        "teams that are slow from teams that are stuck",
+    )
     p.add_argument("--out", type=Path, help="append the table to this markdown file")
     args = p.parse_args()
+    if args.max_steps is not None and args.max_steps < 1:
+        p.error(f"--max-steps must be >= 1, got {args.max_steps}")
     torch.set_num_threads(1)
     method = load_method([args.policy])
+    if args.max_steps is not None:
+        env = dataclasses.replace(method.config.env, max_steps=args.max_steps)
+        method = dataclasses.replace(method, config=dataclasses.replace(method.config, env=env))
     lines = [
         f"`{args.policy}`, {args.formation}, {args.episodes} test-split episodes per size "
-        f"(block {args.block}), deterministic policy; %:",
+        f"(block {args.block}), {method.config.env.max_steps}-step episodes, deterministic "
+        "policy; %:",
         "",
-        "| n | corridors | episodes | SR | at goal | team success | time-outs |",
-        "|---:|---|---:|---:|---:|---:|---:|",
+        "| n | corridors | episodes | SR | at goal | hit a robot | hit a wall | team success "
+        "| time-outs |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in args.sizes:
         lines += rows_for(method, args.formation, n, args.episodes, args.block)

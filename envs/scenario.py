@@ -33,6 +33,7 @@ FEATURES = {
     "slot_offset": 2,
     "teammate_vector": 2,  # to the nearest teammate's centre (zero for a team of one)
     "in_corridor": 1,
+    "blocked": 2,  # whether the last move was blocked by a teammate / by a wall (1 or 0)
     "rays": None,  # n_rays
     "teammate_sectors": None,  # n_rays: nearest teammate per sector around the rays
 }
@@ -823,6 +824,8 @@ class CorridorFormationSim:
             return self._in_corridor().float().unsqueeze(0)
         if name == "teammate_sectors":
             return self._teammate_sectors()
+        if name == "blocked":
+            return torch.stack([self._robot_hit, self._wall_hit]).float()
         return self._walls.ray_ranges(self._p, self.cfg.ray_range)
 
     def _teammate_vector(self) -> Tensor:

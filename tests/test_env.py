@@ -151,6 +151,23 @@ def test_teammate_sectors_match_a_brute_force_reference() -> None:
     assert sim.obs_dim == 10
 
 
+def test_blocked_flags_are_the_last_moves_collisions() -> None:
+    # Robot 0 drives up into robot 1, which drives left into the wall at x = -0.5.
+    sim = CorridorFormationSim(2, 2, "line", STRAIGHT, seed=0, features=["blocked"])
+    assert sim.obs_dim == 2 and sim.observation().abs().sum() == 0
+    sim.pos = torch.tensor([[[-0.2, -0.9], [-0.2, -0.3]]] * 2)
+    action = torch.tensor([[[0.0, 1.0], [-1.0, 0.0]]] * 2)
+    for _ in range(40):
+        sim.step(action)
+        obs = sim.observation()  # [B, n, 2]: blocked by a teammate, by a wall
+        expected = torch.stack([sim.robot_collision, sim.wall_collision], -1).float()
+        torch.testing.assert_close(obs, expected)
+    # By now both push on: robot 0 against robot 1, robot 1 against the wall.
+    assert obs.tolist() == [[[1.0, 0.0], [0.0, 1.0]]] * 2
+    sim.reset(torch.tensor([True, False]))
+    assert sim.observation().tolist() == [[[0.0, 0.0], [0.0, 0.0]], [[1.0, 0.0], [0.0, 1.0]]]
+
+
 def test_ray_distances_in_a_straight_corridor() -> None:
     sim = CorridorFormationSim(
         1, 2, "line", STRAIGHT, seed=0, n_rays=4, ray_range=5.0, features=("position", "rays")

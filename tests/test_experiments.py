@@ -295,6 +295,33 @@ def test_collected_episodes_agree_with_the_training_metrics():
     assert (episodes.arrived_at[episodes.success] >= 0).all()
 
 
+def test_collected_episodes_keep_each_robots_collision_events():
+    # A circle of 7 that runs to its centre, then sideways: robots bump into each other, and
+    # then into the walls.
+    config = validate(compose_config(["formation=circle", "n_robots=7", "env.max_steps=120"]))
+    env = make_env(config, 4, 11, corridor="narrowing")
+
+    def policy(td):
+        p = td.get(("agents", "position"))
+        inward = p.mean(-2, keepdim=True) - p
+        sideways = torch.tensor([1.0, 0.0]).expand_as(p)
+        late = (env.sim.steps > 20).view(-1, 1, 1)
+        return td.set(env.action_key, torch.where(late, sideways, inward.clamp(-1, 1) * 5))
+
+    episodes = collect_episodes(env, policy, seed=3)
+    env.set_seed(3)
+    rollout = env.rollout(120, policy, break_when_any_done=False)
+    done = rollout.get(("next", "done")).reshape(4, -1)
+    first_episode = (done.long().cumsum(-1) - done.long()) == 0  # [E, T]
+    for key, hit in (("robot", episodes.robot_hit), ("wall", episodes.wall_hit)):
+        flags = rollout.get(("next", "agents", "info", f"{key}_collision_event")).squeeze(-1)
+        assert hit.any(), key
+        assert torch.equal(hit, (flags & first_episode.unsqueeze(-1)).any(1)), key
+    # Success is an arrival without a collision event of either kind.
+    clean = (episodes.arrived_at >= 0) & ~(episodes.robot_hit | episodes.wall_hit)
+    assert torch.equal(episodes.success, clean)
+
+
 def test_every_method_meets_the_same_episodes():
     assert episode_seed("test", 0, "random", 5) == episode_seed("test", 0, "random", 5)
     assert episode_seed("test", 0, "random", 5) != episode_seed("test", 0, "random", 7)
