@@ -338,8 +338,9 @@ class Episodes:
         valid: ``[E, T]`` bool, the steps of each episode.
         success: ``[E, n]`` bool: at the goal at the end, with no collision event in between.
         arrived_at: ``[E, n]`` long: the step at which each robot first reached its goal, or −1.
-        robot_hit: ``[E, n]`` bool: a blocked robot–robot move (a collision event) in the episode.
-        wall_hit: ``[E, n]`` bool: a blocked robot–wall move in the episode.
+        robot_hits: ``[E, T, n]`` bool: each step's blocked robot–robot moves (collision
+            events) in the episode.
+        wall_hits: ``[E, T, n]`` bool: each step's blocked robot–wall moves in the episode.
         corridor: the episodes' corridors (batch ``E``).
         goal: ``[E, n, 2]`` the robots' goals.
         template: ``[n, 2]`` formation offsets in the team frame.
@@ -351,8 +352,8 @@ class Episodes:
     valid: Tensor
     success: Tensor
     arrived_at: Tensor
-    robot_hit: Tensor
-    wall_hit: Tensor
+    robot_hits: Tensor
+    wall_hits: Tensor
     corridor: Corridor
     goal: Tensor
     template: Tensor
@@ -363,6 +364,16 @@ class Episodes:
     def steps(self) -> Tensor:
         """``[E]`` length of each episode in steps."""
         return self.valid.sum(-1)
+
+    @property
+    def robot_hit(self) -> Tensor:
+        """``[E, n]`` robots with a blocked robot–robot move in the episode."""
+        return self.robot_hits.any(1)
+
+    @property
+    def wall_hit(self) -> Tensor:
+        """``[E, n]`` robots with a blocked robot–wall move in the episode."""
+        return self.wall_hits.any(1)
 
 
 @torch.no_grad()
@@ -408,18 +419,18 @@ def collect_episodes(
     done_t = torch.stack(done, 1)  # [E, T]
     valid = (done_t.long().cumsum(-1) - done_t.long()) == 0
     at_goal_t = torch.stack(at_goal, 1) & valid.unsqueeze(-1)  # [E, T, n]
-    robot_hit_t = (torch.stack(robot_hit, 1) & valid.unsqueeze(-1)).any(1)
-    wall_hit_t = (torch.stack(wall_hit, 1) & valid.unsqueeze(-1)).any(1)
+    robot_hits = torch.stack(robot_hit, 1) & valid.unsqueeze(-1)
+    wall_hits = torch.stack(wall_hit, 1) & valid.unsqueeze(-1)
     T = done_t.shape[1]
     first = torch.where(at_goal_t, torch.arange(T, device=sim.device).view(1, T, 1), T).amin(1)
     arrived_at = torch.where(first < T, first, torch.full_like(first, -1))
     return Episodes(
         position=torch.stack(positions, 1),
         valid=valid,
-        success=at_goal_t.any(1) & ~(robot_hit_t | wall_hit_t),
+        success=at_goal_t.any(1) & ~(robot_hits | wall_hits).any(1),
         arrived_at=arrived_at,
-        robot_hit=robot_hit_t,
-        wall_hit=wall_hit_t,
+        robot_hits=robot_hits,
+        wall_hits=wall_hits,
         corridor=corridor,
         goal=goal,
         template=sim.offsets.clone(),

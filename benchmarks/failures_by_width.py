@@ -33,13 +33,13 @@ def corridor_shape(corridor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return corridor.widths.min(1).values, turn, seg.norm(dim=-1).sum(1)
 
 
-def rows_for(method, formation: str, n: int, episodes: int, block: int) -> list[str]:
-    _, ep = evaluate_method(method, formation, "random", n, episodes=episodes, seed=block)
+def rows_for(ep, n: int, max_steps: int) -> list[str]:
+    """The table's rows for the episodes ``ep`` of ``n`` robots (time-outs: ``max_steps``)."""
     width, turn, length = corridor_shape(ep.corridor)
     sr = ep.success.float().mean(1)
     arrived = (ep.arrived_at >= 0).float().mean(1)
     team = ep.success.all(1).float()
-    timeout = (ep.steps >= method.config.env.max_steps).float()
+    timeout = (ep.steps >= max_steps).float()
     robot_hit = ep.robot_hit.float().mean(1)
     wall_hit = ep.wall_hit.float().mean(1)
 
@@ -65,6 +65,42 @@ def rows_for(method, formation: str, n: int, episodes: int, block: int) -> list[
     out.append(row(f"length < {mid:.2f} m", length < mid))
     out.append(row(f"length ≥ {mid:.2f} m", length >= mid))
     return out
+
+
+def run_lengths(hits: torch.Tensor) -> torch.Tensor:
+    """Lengths of the runs of consecutive ``True`` along dim 1 of ``[E, T, n]``, all runs."""
+    h = hits.transpose(1, 2).reshape(-1, hits.shape[1]).long()  # [E·n, T]
+    edges = torch.diff(torch.nn.functional.pad(h, (1, 1)), dim=1)  # +1 at starts, −1 after ends
+    _, starts = (edges == 1).nonzero(as_tuple=True)
+    _, ends = (edges == -1).nonzero(as_tuple=True)  # same row order, one end per start
+    return ends - starts
+
+
+def blocked_row(ep, n: int) -> str:
+    """How robot–robot collision events happen: robots with one, blocked steps per such robot
+    and per run of consecutive blocked steps (a blocked robot does not move), then the speed of
+    the move before a robot's first blocked one, the step of it and the free width there."""
+    hits = ep.robot_hits
+    hit = hits.any(1)
+    if not hit.any():
+        return f"| {n} | 0.0 |" + " |" * 5
+    runs = run_lengths(hits).float()
+    first = hits.float().argmax(1)  # [E, n], the step of the first blocked move
+    e, i = hit.nonzero(as_tuple=True)
+    t = first[e, i]
+    before = (t - 1).clamp_min(0)
+    speed = (ep.position[e, before + 1, i] - ep.position[e, before, i]).norm(dim=-1) / ep.dt
+    speed = torch.where(t > 0, speed, torch.zeros_like(speed))
+    at = ep.position[e, t, i]  # where the robot was when its move was blocked
+    _, free, _, inside = ep.corridor.index(e).project(at.unsqueeze(1))
+    q = torch.tensor([0.1, 0.5, 0.9])
+    s10, s50, s90 = speed.quantile(q).tolist()
+    w = free[inside].median().item() if inside.any() else float("nan")
+    return (
+        f"| {n} | {100 * hit.float().mean():.1f} | {hits.sum(1)[hit].float().mean():.0f} | "
+        f"{runs.mean():.0f} | {s50:.2f} ({s10:.2f}–{s90:.2f}) | {t.float().median():.0f} | "
+        f"{w:.2f} |"
+    )
 
 
 def main() -> None:
@@ -98,9 +134,22 @@ def main() -> None:
         "| time-outs |",
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    blocked = [
+        "",
+        "Robot–robot collision events: robots with one (%), blocked steps per such robot, per run "
+        "of consecutive blocked steps, then at each robot's first: the speed of its move before "
+        "(m/s, median and 10–90 %), the step, and the free width where it was (m, median):",
+        "",
+        "| n | robots | blocked steps | per run | speed before | step | free width |",
+        "|---:|---:|---:|---:|---|---:|---:|",
+    ]
     for n in args.sizes:
-        lines += rows_for(method, args.formation, n, args.episodes, args.block)
-    text = "\n".join(lines) + "\n"
+        _, ep = evaluate_method(
+            method, args.formation, "random", n, episodes=args.episodes, seed=args.block
+        )
+        lines += rows_for(ep, n, method.config.env.max_steps)
+        blocked.append(blocked_row(ep, n))
+    text = "\n".join(lines + blocked) + "\n"
     print(text)
     if args.out is not None:
         with args.out.open("a") as f:

@@ -479,15 +479,21 @@ def test_the_failure_breakdown_measures_corridors_and_splits_every_episode():
     assert width.tolist() == pytest.approx([0.8])
     assert turn.tolist() == pytest.approx([math.pi / 2])
     assert length.tolist() == pytest.approx([3.0])
-    from afor_trl.evaluate import load_method
+    # Runs of consecutive blocked steps: [E=1, T=7, n=2].
+    hits = torch.tensor([[[1, 0], [1, 0], [0, 0], [1, 1], [0, 1], [0, 1], [0, 1]]]).bool()
+    assert sorted(module.run_lengths(hits).tolist()) == [1, 2, 4]
+    from afor_trl.evaluate import evaluate_method, load_method
 
     method = load_method([REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt"])
-    rows = module.rows_for(method, "wedge", 3, episodes=6, block=7)
+    _, ep = evaluate_method(method, "wedge", "random", 3, episodes=6, seed=7)
+    rows = module.rows_for(ep, 3, method.config.env.max_steps)
     counts = [int(r.split("|")[3]) for r in rows]
     # All, then widths, terciles of turning and halves of length: each split covers every
     # episode once.
     assert counts[0] == 6 and sum(counts[1:6]) == 6 and sum(counts[6:9]) == 6
     assert sum(counts[9:11]) == 6
+    share = float(module.blocked_row(ep, 3).split("|")[2])
+    assert share == pytest.approx(100 * ep.robot_hit.float().mean().item(), abs=0.06)
 
 
 def test_the_shipped_policies_load_and_act():
