@@ -30,7 +30,7 @@ def corridor_shape(corridor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     seg = corridor.centreline[:, 1:] - corridor.centreline[:, :-1]
     heading = torch.atan2(seg[..., 1], seg[..., 0])
     turn = (heading[:, 1:] - heading[:, :-1]).abs().sum(1)
-    return corridor.widths.min(1).values, turn, seg.norm(dim=-1).sum(1)
+    return corridor.min_width(), turn, seg.norm(dim=-1).sum(1)
 
 
 def rows_for(ep, n: int, max_steps: int) -> list[str]:
