@@ -298,6 +298,8 @@ class EnvConfig:
     # differential drive options (envs.drive.DifferentialDrive): track, wheel_radius,
     # wheel_speed_max, heading_gain, reverse; unset ones Husky-like
     differential: dict[str, Any] = field(default_factory=dict)
+    safety: str = ScenarioConfig.safety  # none | brake: the low-level braking layer
+    safety_margin: float = ScenarioConfig.safety_margin
 
     def __post_init__(self) -> None:
         # The simulator's own checks, without building a simulator.

@@ -137,6 +137,13 @@ class ScenarioConfig:
     # `differential`, e.g. {"track": 0.555, "wheel_radius": 0.165}; Husky-like by default).
     drive: str = "holonomic"
     differential: dict | None = None
+    # "none", or "brake": each robot's low-level controller caps the command's speed towards
+    # each teammate and its nearest wall so that it can still stop short of them (a braking
+    # curve at a_max / 2, teammates sharing a gap equally, one step's move at most the gap),
+    # keeping the rest of the command, so robots slide along each other instead of pressing
+    # on (Scenario._safe_command; README: "The safety layer").
+    safety: str = "none"
+    safety_margin: float = 0.02  # gap (m) the braking curve keeps to teammates and walls
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
@@ -156,6 +163,10 @@ class ScenarioConfig:
             raise ValueError(f"gate_margin must be a number >= 0, got {self.gate_margin!r}")
         if self.drive not in ("holonomic", "differential"):
             raise ValueError(f"drive must be 'holonomic' or 'differential', got {self.drive!r}")
+        if self.safety not in ("none", "brake"):
+            raise ValueError(f"safety must be 'none' or 'brake', got {self.safety!r}")
+        if not (isinstance(self.safety_margin, int | float) and self.safety_margin >= 0):
+            raise ValueError(f"safety_margin must be a number >= 0, got {self.safety_margin!r}")
         if self.differential is not None:
             options = _check_keys(dict(self.differential), DifferentialDrive, "differential")
             DifferentialDrive(**options)  # its own checks
@@ -641,11 +652,14 @@ class CorridorFormationSim:
         a = action.detach().to(self.device, torch.float32).permute(2, 1, 0)
         # Out of place: `a` may share the caller's storage (an action built from sim state).
         max_dv = cfg.a_max * cfg.dt
+        command = a * _clip_scale(a, cfg.v_max)
+        if cfg.safety == "brake":
+            command = self._safe_command(command)
         if self._drive is None:
-            dv = torch.addcmul(-self._v, a, _clip_scale(a, cfg.v_max))
+            dv = command - self._v
             vel = torch.addcmul(self._v, dv, _clip_scale(dv, max_dv))
         else:
-            vel = self._differential_velocity(a * _clip_scale(a, cfg.v_max), max_dv)
+            vel = self._differential_velocity(command, max_dv)
         proposed = torch.add(self._p, vel, alpha=cfg.dt)
 
         dist, vec = self._walls.distance(proposed)
@@ -666,6 +680,40 @@ class CorridorFormationSim:
         terminated = self._reached.all(dim=0)
         truncated = (self.steps >= cfg.max_steps) & ~terminated
         return self.reward, terminated, truncated
+
+    def _safe_command(self, command: Tensor) -> Tensor:
+        """``command`` ``[2, n, B]`` with its speed towards each teammate and each wall
+        segment capped (``safety="brake"``), the rest of it kept.
+
+        Towards a wall segment at gap ``s`` (centre distance less radius and margin) the cap is
+        ``min(√(2·a·s), s / dt)`` with ``a = a_max / 2``: a robot within it can still stop
+        before the wall. Towards a teammate the two share the gap: each gets
+        ``min(√(a·s / 2), s / (2·dt))``, plus the teammate's speed away from it less what
+        that can drop in a step. A few rounds each remove the most exceeded cap's excess along
+        its direction, so what the command does across the constraints stays.
+        """
+        cfg = self.cfg
+        a, dt, max_dv = 0.5 * cfg.a_max, cfg.dt, cfg.a_max * cfg.dt
+        rel = self._p.unsqueeze(1) - self._p.unsqueeze(2)  # [2, i, j, B]: p_j − p_i
+        d = _dot(rel, rel).add_(self._self_pair).sqrt_()  # [i, j, B]
+        gap = (d - (2 * cfg.radius + cfg.safety_margin)).clamp_(min=0)
+        u = rel.div_(d)  # from i towards j
+        away = _dot(self._v.unsqueeze(1), u).sub_(max_dv).clamp_(min=0)  # j's, along u
+        cap = torch.minimum(gap.mul(0.5 * a).sqrt_(), gap / (2 * dt)).add_(away)
+        wall = self._walls.vectors(self._p)  # [2, S, n, B]: i to each segment's nearest point
+        wall_d = _dot(wall, wall).sqrt_().clamp_(min=1e-9)
+        wall_gap = (wall_d - (cfg.radius + cfg.safety_margin)).clamp_(min=0)
+        wall_cap = torch.minimum(wall_gap.mul(2 * a).sqrt_(), wall_gap / dt)
+        dirs = torch.cat([u.transpose(1, 2), wall.div_(wall_d)], dim=1)  # [2, n + S, n, B]
+        caps = torch.cat([cap.transpose(0, 1), wall_cap])  # [n + S, n, B]
+        for _ in range(4):
+            excess = (_dot(command.unsqueeze(1), dirs) - caps).clamp_(min=0)  # [n + S, n, B]
+            worst, k = excess.max(dim=0)
+            if not bool(worst.gt(0).any()):
+                break
+            along = dirs.gather(1, k[None, None].expand(2, 1, -1, -1)).squeeze(1)
+            command = command - along * worst
+        return command
 
     def _differential_velocity(self, command: Tensor, max_dv: float) -> Tensor:
         """The velocity ``[2, n, B]`` of unicycle robots executing ``command`` through their
@@ -955,6 +1003,15 @@ class WallTable:
         hit.logical_and_(torch.ge(s, 0.0, out=cond)).logical_and_(torch.le(s, 1.0, out=cond))
         t.masked_fill_(hit.logical_not_(), ray_range).masked_fill_(self._parallel, ray_range)
         return t.amin(dim=1).clamp_(max=ray_range)
+
+    def vectors(self, p: Tensor) -> Tensor:
+        """``[2, S, n, B]`` vector from points ``p`` ``[2, n, B]`` to the nearest point of
+        each segment (fresh tensors, the buffers of :meth:`distance` untouched)."""
+        px, py = p.unbind(0)
+        t = torch.addcmul(self._c, self._fx, px).addcmul_(self._fy, py).clamp_(0.0, 1.0)
+        return torch.stack(
+            [torch.addcmul(self._ax - px, t, self._ex), torch.addcmul(self._ay - py, t, self._ey)]
+        )
 
     def distance(self, p: Tensor) -> tuple[Tensor, Tensor]:
         """Nearest-wall distance ``[n, B]`` and vector to the nearest wall point ``[2, n, B]``
