@@ -73,7 +73,7 @@ from afor_trl.metrics import (
 )
 from afor_trl.modules import make_afor_actor_critic
 from envs import CORRIDORS, FORMATIONS
-from envs.heuristics import LeaderFollower
+from envs.heuristics import Greedy, LeaderFollower
 
 __all__ = [
     "LEARNED",
@@ -98,7 +98,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LEARNED = ("afor", "bl", "dgnn")
-METHODS = (*LEARNED, "lf")
+# Scripted controllers (envs.heuristics): L&F, the paper's baseline, and greedy, a reference
+# for the braking layer (every robot straight to its waypoint, no formation).
+SCRIPTED = {"lf": LeaderFollower, "greedy": Greedy}
+METHODS = (*LEARNED, *SCRIPTED)
 EXIT_BAD_CONFIG = 2
 # The episode seeds of a cell depend on its corridor and team size only (not on the method,
 # the formation or the training seed), so that every method meets the same corridors.
@@ -125,6 +128,7 @@ class EvaluateConfig:
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
     max_steps: int | None = None  # default: the checkpoint's env.max_steps
     drive: str | None = None  # holonomic | differential (envs.drive); default: the checkpoint's
+    safety: str | None = None  # none | brake (the braking layer); default: the checkpoint's
     # Robustness (Perturbation): noise on observations and commands, a robot that stops.
     obs_noise: float = 0.0
     action_noise: float = 0.0  # m/s
@@ -145,10 +149,10 @@ class EvaluateConfig:
         paths = self.checkpoints
         if self.algo is not None and self.algo not in METHODS:
             raise ValueError(f"algo must be one of {list(METHODS)} or null, got {self.algo!r}")
-        if self.algo == "lf" and paths:
-            raise ValueError("algo=lf is the heuristic: it takes no checkpoint")
-        if self.algo != "lf" and not paths:
-            raise ValueError("give checkpoint=PATH (or a list of them), or algo=lf")
+        if self.algo in SCRIPTED and paths:
+            raise ValueError(f"algo={self.algo} is a scripted controller: it takes no checkpoint")
+        if self.algo not in SCRIPTED and not paths:
+            raise ValueError("give checkpoint=PATH (or a list of them), or algo=lf / greedy")
         for p in paths:
             if not Path(p).is_file():
                 raise ValueError(f"checkpoint {p!r}: no such file")
@@ -184,6 +188,8 @@ class EvaluateConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.drive not in (None, "holonomic", "differential"):
             raise ValueError(f"drive must be holonomic or differential, got {self.drive!r}")
+        if self.safety not in (None, "none", "brake"):
+            raise ValueError(f"safety must be none or brake, got {self.safety!r}")
         _ = self.perturbation  # its own checks
         if self.execution not in ("central", "decentralised"):
             raise ValueError(f"execution must be central or decentralised, got {self.execution!r}")
@@ -356,13 +362,14 @@ def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
     return Method(configs[0].algo.name, configs[0], actors, seeds, [str(p) for p in paths])
 
 
-def lf_method(formation: str, n_robots: int, device: str = "cpu") -> Method:
-    """L&F with the default config's simulator options (those the policies train with)."""
+def lf_method(formation: str, n_robots: int, device: str = "cpu", name: str = "lf") -> Method:
+    """L&F (or ``name``, another scripted controller of :data:`SCRIPTED`) with the default
+    config's simulator options (those the policies train with)."""
     base = "wedge" if is_file_spec(formation) else formation  # a file: passed to the env
     config = validate(
         compose_config([f"formation={base}", f"n_robots={n_robots}", f"device={device}"])
     )
-    return Method("lf", config, [], [], [])
+    return Method(name, config, [], [], [])
 
 
 def episode_seed(split: str, seed: int, corridor: str, n_robots: int) -> int:
@@ -411,7 +418,7 @@ def evaluate_method(
     seed_ = episode_seed(split, seed, corridor, n_robots)
     env = _env(method, formation, corridor, n_robots, episodes, seed_)
     steps = method.config.env.max_steps if max_steps is None else max_steps
-    policies = method.actors or [ScriptedPolicy(env, LeaderFollower())]
+    policies = method.actors or [ScriptedPolicy(env, SCRIPTED[method.name]())]
     scores, first = [], None
     for policy in policies:
         if communication is not None and method.actors:  # each robot on its own (L&F: none)
@@ -572,10 +579,10 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     """``python -m afor_trl.evaluate`` without Hydra: evaluates, writes ``out/`` and returns
     the row of ``metrics.json``."""
     torch.set_num_threads(cfg.threads)
-    if cfg.algo == "lf":
+    if cfg.algo in SCRIPTED:
         formation = cfg.formation or "wedge"
         n = len(load_formation_file(formation)) if is_file_spec(formation) else cfg.n_robots or 5
-        method = lf_method(formation, n, cfg.device)
+        method = lf_method(formation, n, cfg.device, cfg.algo)
         corridor = cfg.corridor or "narrowing"
     else:
         method = load_method(cfg.checkpoints, cfg.device)
@@ -585,6 +592,8 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     config = method.config
     if cfg.drive is not None:  # the same policies, executed by other robots
         config.env.drive = cfg.drive
+    if cfg.safety is not None:  # the same policies, with or without the braking layer
+        config.env.safety = cfg.safety
     formation = cfg.formation or config.formation.names[0]
     n = cfg.n_robots or config.team_sizes[0]
     if is_file_spec(formation) or formation == FILE:
@@ -630,6 +639,7 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     )
     row = summarise(method, formation, corridor, n, scores, cfg.deltas, seed)
     row["drive"] = config.env.drive
+    row["safety"] = config.env.safety
     row["perturbation"] = cfg.perturbation.describe()
     row["execution"] = cfg.execution
     if cfg.communication is not None:
@@ -639,6 +649,8 @@ def run(cfg: EvaluateConfig, out: Path) -> dict[str, Any]:
     title = f"{method.name} — {formation} of {n}, {Path(corridor).name}"
     if config.env.drive != "holonomic":
         title += f", {config.env.drive} drive"
+    if config.env.safety != "none":
+        title += f", safety={config.env.safety}"
     note = (
         f"{cfg.episodes} {cfg.split}-split episodes (seed {seed}) per training seed "
         f"{method.seeds or '(none: heuristic)'}; deterministic policies. Means with 95 % "

@@ -52,6 +52,7 @@ from afor_trl.config import MAX_SEED, ConfigError, config_dir, config_with_overr
 from afor_trl.evaluate import (
     LEARNED,
     METHODS,
+    SCRIPTED,
     Method,
     episode_seed,
     evaluate_method,
@@ -81,7 +82,7 @@ log = logging.getLogger(__name__)
 EXIT_BAD_CONFIG = 2
 EXPERIMENTS = {
     "table1": {
-        "methods": list(METHODS),
+        "methods": [*LEARNED, "lf"],  # the paper's four
         "formations": ["circle", "wedge", "line"],
         "corridors": ["narrowing", "random"],
         "sizes": [5],
@@ -325,8 +326,8 @@ def run(cfg: ExperimentsConfig, out: Path) -> list[dict[str, Any]]:
             for n in cfg.sizes:
                 for m in cfg.methods:
                     method = (
-                        lf_method(formation, n, cfg.device)
-                        if m == "lf"
+                        lf_method(formation, n, cfg.device, m)
+                        if m in SCRIPTED
                         else methods.get((m, formation))
                     )
                     if method is None:

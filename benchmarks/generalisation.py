@@ -59,14 +59,20 @@ def load_run(source: Path) -> tuple[dict, Config, nn.Module]:
     return best, config, actor
 
 
-def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
-    """A run directory (its best and final checkpoints) or a policy file of ``checkpoints/``."""
+def evaluate_run(source: Path, sizes: list[int], episodes: int, safety: str | None = None) -> dict:
+    """A run directory (its best and final checkpoints) or a policy file of ``checkpoints/``,
+    executed with its own ``env.safety`` or with ``safety``."""
     best, config, actor = load_run(source)
+    trained_safety = config.env.safety
+    if safety is not None:
+        config.env.safety = safety
     cells = [(c, f, n) for c in CORRIDORS for f in config.formation.names for n in sizes]
     tick = time.perf_counter()
     # The run's own end-of-run test (the same split, the same policy) where it holds the cells.
     tested = source / TEST_METRICS_NAME
     done = json.loads(tested.read_text()) if tested.is_file() else []
+    if config.env.safety != trained_safety:  # that test ran with the run's own layer
+        done = []
     done = {(r["corridor"], r["formation"], r["n_robots"]): r for r in done}
     if all(cell in done and done[cell]["episodes"] == episodes for cell in cells):
         rows = [done[cell] for cell in cells]
@@ -79,6 +85,8 @@ def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
         "trained_corridor": config.corridor.name,
         "trained_sizes": list(config.team_sizes),
         "formations": list(config.formation.names),
+        "trained_safety": trained_safety,
+        "safety": config.env.safety,
         "frames": best.get("run_frames", best["frames"]),
         "train_minutes": history[-1]["time/elapsed_s"] / 60 if history else float("nan"),
         "best_iteration": best["iteration"],
@@ -89,7 +97,7 @@ def evaluate_run(source: Path, sizes: list[int], episodes: int) -> dict:
 
 
 @torch.no_grad()
-def draw_episodes(source: Path, n: int, path: Path) -> None:
+def draw_episodes(source: Path, n: int, path: Path, safety: str | None = None) -> None:
     """One test-split episode of the policy of ``source`` on each corridor of the report, with
     ``n`` robots: trails of the whole episode, robots at its end (red rims: blocked moves)."""
     from matplotlib.figure import Figure
@@ -99,6 +107,7 @@ def draw_episodes(source: Path, n: int, path: Path) -> None:
     from envs.render import draw_frame
 
     _, config, actor = load_run(source)
+    config.env.safety = safety or config.env.safety
     fig = Figure(figsize=(3.2 * len(CORRIDORS), 5.5))
     axes = fig.subplots(1, len(CORRIDORS))
     for k, (ax, corridor) in enumerate(zip(axes, CORRIDORS, strict=True)):
@@ -142,7 +151,9 @@ def report(results: dict[str, list[dict]], episodes: int, sizes: list[int]) -> s
             f"`{runs[0]['trained_corridor']}` with n = {runs[0]['trained_sizes']}; "
             f"{runs[0]['frames'] / 1e6:.1f}M frames in "
             f"{min(minutes):.1f}–{max(minutes):.1f} min each; best checkpoints at "
-            f"{[round(r['best_frames'] / 1e6, 2) for r in runs]}M frames.",
+            f"{[round(r['best_frames'] / 1e6, 2) for r in runs]}M frames. "
+            f"Trained with env.safety={runs[0].get('trained_safety', 'none')}, executed with "
+            f"env.safety={runs[0].get('safety', 'none')}.",
             "",
             "| formation | corridor | "
             + " | ".join(f"n={n} SR (seeds) / team" for n in sizes)
@@ -186,6 +197,12 @@ def main() -> None:
     p.add_argument("--preamble", type=Path, help="markdown placed after the title")
     p.add_argument("--export", type=Path, help="write each run's policy file to this folder")
     p.add_argument(
+        "--safety",
+        choices=["none", "brake"],
+        help="execute every policy with (brake) or without (none) the braking layer; "
+        "default: each run's own env.safety",
+    )
+    p.add_argument(
         "--figure", type=int, metavar="N", help="also draw OUT_<label>.png: an episode per corridor"
     )
     args = p.parse_args()
@@ -196,7 +213,7 @@ def main() -> None:
         source = Path(source)
         if not sep or not (source.is_file() or (source / BEST_CHECKPOINT_NAME).is_file()):
             p.error(f"--run {spec!r}: need LABEL=DIR with DIR/{BEST_CHECKPOINT_NAME}, or a file")
-        run = evaluate_run(source, args.sizes, args.episodes)
+        run = evaluate_run(source, args.sizes, args.episodes, args.safety)
         print(
             f"{label} seed {run['seed']}: {len(run['cells'])} cells in {run['eval_seconds']:.0f} s"
         )
@@ -209,7 +226,7 @@ def main() -> None:
         for label, runs in results.items():
             slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
             figure = args.out.with_name(f"{args.out.name}_{slug}.png")
-            draw_episodes(Path(runs[0]["run"]), args.figure, figure)
+            draw_episodes(Path(runs[0]["run"]), args.figure, figure, args.safety)
             print(f"{label}: {figure}")
     args.out.with_suffix(".json").write_text(json.dumps(results, indent=1))
     preamble = args.preamble.read_text().strip() + "\n\n" if args.preamble else ""

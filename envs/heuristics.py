@@ -5,6 +5,10 @@ the corridor waypoints and slows down while followers lag; followers hold rigid 
 from the leader, with short-range repulsion from walls and teammates. It keeps the nominal
 formation, so it solves wide corridors and is expected to jam where the corridor is narrower
 than the formation (the paper's L&F: SR 60–80 %).
+
+``Greedy`` is no baseline of the paper but a reference for the braking layer
+(``safety="brake"``): every robot heads for its own waypoint at full speed, with no formation
+and no regard for its teammates, so what it scores is what the layer alone does.
 """
 
 from __future__ import annotations
@@ -81,3 +85,21 @@ class LeaderFollower:
         action[:, L] = v_leader
         action = action + repulsion(sim, self.repulsion_reach, self.repulsion_gain)
         return _clip(action, v_max)
+
+
+@dataclass
+class Greedy:
+    """Each robot straight to its current waypoint (gate) at ``v_max``, slowing as it nears
+    its goal: no formation, no teammates, no walls.
+
+    Args:
+        arrive_gain: speed (1/s) per metre of distance to the robot's goal, below ``v_max``.
+    """
+
+    arrive_gain: float = 1.5
+
+    def __call__(self, sim: CorridorFormationSim) -> Tensor:
+        speed = (self.arrive_gain * (sim.goal - sim.pos).norm(dim=-1, keepdim=True)).clamp(
+            max=sim.cfg.v_max
+        )
+        return _unit(sim.target() - sim.pos) * speed

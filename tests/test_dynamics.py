@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs import Corridor, CorridorFormationSim, segment_distance
+from envs.heuristics import Greedy
 
 DT = 0.05
 R = 0.13
@@ -239,6 +240,66 @@ def test_no_robot_ever_inside_a_wall_or_a_teammate(scene, seed, drift, noise, st
 
 
 # ---------------------------------------------------------------------------------------------
+# the braking layer (safety="brake")
+
+
+def test_brake_keeps_a_command_that_can_still_stop() -> None:
+    sim = narrowing_sim(safety="brake")
+    p = row(-0.9, -0.45, 0.0, 0.45, 0.9)
+    rest(sim, p)
+    v = torch.tensor([[[0.0, 0.3], [-0.2, 0.1], [0.0, -0.4], [0.1, 0.0], [0.3, 0.2]]])
+    sim.vel = v
+    sim.step(v)
+    torch.testing.assert_close(sim.vel, v)
+
+
+def test_brake_removes_the_approach_and_keeps_the_slide() -> None:
+    sim = narrowing_sim(safety="brake")
+    p = row(-0.9, -0.13, 0.131, 0.6, 0.9)  # robots 1 and 2: 1 mm apart, inside the margin
+    rest(sim, p)
+    command = torch.tensor([[[0.0, 0.0], [0.7071, 0.7071], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]])
+    sim.step(command)
+    # Robot 1 may not close in on robot 2 at all: it slides past, at the full a_max·dt.
+    assert not sim.robot_collision.any()
+    assert sim.vel[0, 1].tolist() == pytest.approx([0.0, sim.cfg.a_max * DT], abs=1e-6)
+    # Without the layer the same command is a blocked move.
+    plain = narrowing_sim()
+    rest(plain, p)
+    plain.step(command)
+    assert plain.robot_collision[0].tolist() == [False, True, False, False, False]
+
+
+def test_brake_slows_a_robot_running_at_a_wall_in_time() -> None:
+    sim = narrowing_sim(safety="brake")
+    p = row(-0.6, -0.2, 0.2, 0.6, 0.9)
+    rest(sim, p)
+    v = torch.tensor([[[-1.0, 0.0]] + [[0.0, 0.0]] * 4])
+    for _ in range(40):  # 0.47 m of clearance, 2 s at full speed towards the wall
+        sim.step(v)
+        assert not sim.wall_collision.any()
+    gap = sim.wall_dist[0, 0].item() - sim.cfg.radius
+    assert 0.0 < gap < 0.03  # it stopped at the margin
+    assert sim.vel[0, 0].norm().item() < 0.05
+
+
+def test_brake_prevents_the_collisions_of_a_greedy_team() -> None:
+    """Every robot heading straight for its waypoint at full speed: without the layer the
+    team collides on the bridge, with it the team crosses with no blocked move."""
+    counts = {}
+    for safety in ("none", "brake"):
+        sim = CorridorFormationSim(
+            8, 5, "wedge", "bridge", seed=0, waypoints="gate", safety=safety
+        )
+        hits = torch.zeros(8, 5, dtype=torch.bool)
+        for _ in range(300):
+            sim.step(Greedy()(sim))
+            hits |= sim.robot_collision | sim.wall_collision
+        counts[safety] = (int(hits.sum()), float(sim.reached.float().mean()))
+    assert counts["none"][0] > 5
+    assert counts["brake"] == (0, 1.0)
+
+
+# ---------------------------------------------------------------------------------------------
 # reset, termination, truncation
 
 
@@ -375,6 +436,8 @@ def test_seed_then_reset_repeats_the_start() -> None:
         ({"features": ("rays",)}, "n_rays"),
         ({"features": ("teammate_sectors",)}, "teammate_sectors"),
         ({"n_rays": -1}, "n_rays"),
+        ({"safety": "airbag"}, r"safety.*brake"),
+        ({"safety_margin": -0.01}, "safety_margin"),
     ],
 )
 def test_bad_construction_raises(kwargs: dict, match: str) -> None:

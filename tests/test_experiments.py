@@ -423,9 +423,26 @@ def test_evaluate_lf_on_a_corridor_file(tmp_path):
     assert row["method"] == "lf" and row["train_seeds"] == [] and row["formation"] == "line"
 
 
+def test_evaluate_greedy_with_and_without_the_braking_layer(tmp_path):
+    """The greedy reference (every robot straight to its waypoint) collides on the bridge
+    without the layer and much less with it; the row says which."""
+    rows = {}
+    for safety in ("none", "brake"):
+        cfg = EvaluateConfig(
+            algo="greedy", corridor="bridge", n_robots=5, episodes=4, safety=safety, plots=False
+        )
+        rows[safety] = evaluate_run(cfg, tmp_path / safety)
+        assert rows[safety]["method"] == "greedy" and rows[safety]["safety"] == safety
+    assert rows["none"]["sr"] < 50 < rows["brake"]["sr"]
+    with pytest.raises(ValueError, match="safety must be"):
+        EvaluateConfig(algo="greedy", safety="airbag")
+
+
 def test_evaluate_refuses_bad_requests_before_any_rollout(tmp_path):
     with pytest.raises(ValueError, match="takes no checkpoint"):
         EvaluateConfig(algo="lf", checkpoint=str(POLICY))
+    with pytest.raises(ValueError, match="takes no checkpoint"):
+        EvaluateConfig(algo="greedy", checkpoint=str(POLICY))
     with pytest.raises(ValueError, match="give checkpoint"):
         EvaluateConfig()
     with pytest.raises(ValueError, match="no such file"):

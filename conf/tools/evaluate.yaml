@@ -2,12 +2,14 @@
 #   python -m afor_trl.evaluate checkpoint=checkpoints/afor_wedge_n3-5-7-9_random_s0.pt n_robots=5
 #   python -m afor_trl.evaluate checkpoint='[a.pt,b.pt,c.pt]' corridor=narrowing
 #   python -m afor_trl.evaluate algo=lf formation=line corridor=bridge
+#   python -m afor_trl.evaluate algo=greedy safety=brake corridor=random n_robots=5
 defaults:
   - evaluate_schema
   - _self_
 
 checkpoint: null  # a policy file or best_checkpoint.pt, or a list of them (training seeds)
-algo: null  # lf: the leader-follower heuristic instead of a checkpoint
+algo: null  # lf: the leader-follower heuristic instead of a checkpoint; greedy: each robot
+# straight to its waypoint (a reference for the braking layer)
 formation: null  # circle | wedge | line; default: the checkpoint's first
 corridor: null  # narrowing | bridge | curved | random (test split) | user | a YAML/JSON file
 n_robots: null  # default: the checkpoint's first team size (L&F: 5)
@@ -17,6 +19,7 @@ split: test  # or validation
 deltas: [0.5, 0.3, 0.1, 0.03]  # CFI tolerances (m), SPEC §6
 max_steps: null  # default: the checkpoint's env.max_steps
 drive: null  # holonomic | differential (envs.drive, Husky-like); default: the checkpoint's
+safety: null  # none | brake: the braking layer (README: "The braking layer"); default: the checkpoint's
 # Robustness: Gaussian noise on every observation feature (its units) and on the commands
 # (m/s), and a robot (slot) that stops responding from stall_step on.
 obs_noise: 0.0
