@@ -364,11 +364,13 @@ def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
 
 def lf_method(formation: str, n_robots: int, device: str = "cpu", name: str = "lf") -> Method:
     """L&F (or ``name``, another scripted controller of :data:`SCRIPTED`) with the default
-    config's simulator options (those the policies train with)."""
+    config's simulator options (those the policies train with), without the braking layer
+    (``env.safety="none"``, as in the paper; set ``config.env.safety`` for it)."""
     base = "wedge" if is_file_spec(formation) else formation  # a file: passed to the env
     config = validate(
         compose_config([f"formation={base}", f"n_robots={n_robots}", f"device={device}"])
     )
+    config.env.safety = "none"
     return Method(name, config, [], [], [])
 
 

@@ -256,6 +256,12 @@ def export_policy(
             "a_max": sim.a_max,
             "note": "the simulator clips each command to norm v_max and its change per step to "
             "a_max·dt; a robot controller should do the same",
+            "safety": sim.safety,
+            "safety_margin_m": sim.safety_margin,
+            "safety_note": "brake: the policy was trained with the braking layer between its "
+            "command and the robot (envs.scenario.CorridorFormationSim._safe_command: the speed "
+            "towards each teammate and wall capped so that the robot can still stop, at "
+            "a_max/2, margin safety_margin_m); run the same layer on the robot. none: no layer",
         },
         "control_period_s": sim.dt,
         "robot_radius_m": sim.radius,

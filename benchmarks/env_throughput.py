@@ -7,6 +7,7 @@ steps, after a warm-up, with random actions drawn beforehand.
 
     python benchmarks/env_throughput.py                      # the issue's table
     python benchmarks/env_throughput.py --num-envs 1024 --n-robots 5 --repeats 9
+    python benchmarks/env_throughput.py --safety brake --no-vmas   # with the braking layer
 """
 
 from __future__ import annotations
@@ -76,13 +77,17 @@ def _measure(kind: str, num_envs: int, n_robots: int, args: dict, out) -> None:
             for _ in range(pool)
         ]
         if kind == "sim":
-            sim = CorridorFormationSim(num_envs, n_robots, "wedge", "narrowing", device, seed=0)
+            sim = CorridorFormationSim(
+                num_envs, n_robots, "wedge", "narrowing", device, seed=0, safety=args["safety"]
+            )
 
             def step(i: int) -> None:
                 sim.step(acts[i % pool])
                 sim.observation()
         else:
-            env = CorridorFormationEnv(num_envs, n_robots, "wedge", "narrowing", device, seed=0)
+            env = CorridorFormationEnv(
+                num_envs, n_robots, "wedge", "narrowing", device, seed=0, safety=args["safety"]
+            )
             tds = []
             for a in acts:
                 td = env.reset()
@@ -130,6 +135,7 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--safety", default="none", choices=["none", "brake"], help="env.safety")
     p.add_argument("--no-vmas", action="store_true", help="skip VMAS even when installed")
     a = p.parse_args()
     args = vars(a)
@@ -144,7 +150,8 @@ def main() -> None:
 
     print(
         f"# env_throughput  python {platform.python_version()}  torch {torch.__version__}  "
-        f"device {a.device}  threads {a.threads}  steps {a.steps}x{a.repeats} (median)"
+        f"device {a.device}  threads {a.threads}  safety {a.safety}  "
+        f"steps {a.steps}x{a.repeats} (median)"
     )
     print(
         "| n_robots | num_envs | sim env-steps/s | TorchRL env-steps/s | peak MB (TorchRL) "

@@ -50,6 +50,11 @@ env:
   # centreline point ("point", SPEC §4): on bent corridors every vertex is a waypoint, and
   # teams that all aimed at one point jammed (results/generalisation.md).
   waypoints: gate
+  # The braking layer (README: "The braking layer"): each robot's command is capped towards
+  # teammates and walls so that it can still stop. none is the paper's setting (the shipped
+  # policies of checkpoints/ and results/table1.md); brake is the generalising recipe
+  # (results/generalisation.md, results/braking_layer.md).
+  safety: brake
 
 hydra:
   run:

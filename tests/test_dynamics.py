@@ -287,9 +287,7 @@ def test_brake_prevents_the_collisions_of_a_greedy_team() -> None:
     team collides on the bridge, with it the team crosses with no blocked move."""
     counts = {}
     for safety in ("none", "brake"):
-        sim = CorridorFormationSim(
-            8, 5, "wedge", "bridge", seed=0, waypoints="gate", safety=safety
-        )
+        sim = CorridorFormationSim(8, 5, "wedge", "bridge", seed=0, waypoints="gate", safety=safety)
         hits = torch.zeros(8, 5, dtype=torch.bool)
         for _ in range(300):
             sim.step(Greedy()(sim))

@@ -102,6 +102,7 @@ def test_the_description_says_what_goes_in_and_out(exported):
     assert description["interface"]["outputs"]["action"]["units"] == "m/s"
     assert description["comm_radius_m"] == 2.0 and description["control_period_s"] == 0.05
     assert description["limits"]["v_max"] == 1.0
+    assert description["limits"]["safety"] == "none"  # this shipped policy trained without
     assert set(description["formation"]["circle"]) == {"3", "5", "7", "9"}
     assert description["files"] == {"pt2": "policy.pt2", "onnx": "policy.onnx"}
     check = description["check"]["max_abs_diff"]

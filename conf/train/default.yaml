@@ -7,7 +7,9 @@
 # each per batch) takes about 2.5 s per iteration on one CPU thread; 120 sub-envs and
 # 2,000-frame minibatches are 1.4x and 1.15x cheaper per iteration than 60 and 1,000 with four
 # tasks (the per-step and per-call overheads are per task).
-total_frames: 2_400_000  # about 17 minutes on one CPU thread, evaluations included
+# With the braking layer (env.safety=brake) the validation SR is at 0.95-0.99 by 240k frames
+# (results/generalisation.md); without it 2.4M frames were needed to plateau near 0.6.
+total_frames: 600_000
 frames_per_batch: 6_000
 num_envs: 120  # 50 steps per sub-env per batch
 epochs: 4
