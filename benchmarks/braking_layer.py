@@ -63,15 +63,18 @@ def main() -> None:
     ]
     rows = []
     for formation in args.formations:
-        shipped = shipped_method("afor", formation, REPO / "checkpoints")
-        variant = shipped_method("afor", formation, args.variant) if args.variant else None
-        runs = [(shipped, "none", s) for s in ("none", "brake")]
-        runs += [(variant, "brake", "brake")] if variant is not None else []
+        runs = []
+        if "shipped" in args.methods:
+            shipped = shipped_method("afor", formation, REPO / "checkpoints")
+            runs += [(shipped, "none", s) for s in ("none", "brake")]
+        if "variant" in args.methods and args.variant:
+            runs.append((shipped_method("afor", formation, args.variant), "brake", "brake"))
         for corridor in args.corridors:
             for n in args.sizes:
                 scripted = [
                     (lf_method(formation, n, name=m), "–", s)
                     for m in ("lf", "greedy")
+                    if m in args.methods
                     for s in ("none", "brake")
                 ]
                 for method, trained, safety in [*runs, *scripted]:

@@ -267,8 +267,9 @@ def test_bootstrap_intervals():
 
 
 def lf_env(formation="wedge", n=5, corridor="narrowing", num_envs=6, seed=11):
-    config = validate(compose_config([f"formation={formation}", f"n_robots={n}"]))
-    return make_env(config, num_envs, seed, corridor=corridor)
+    # Without the braking layer, as L&F is evaluated (lf_method).
+    overrides = [f"formation={formation}", f"n_robots={n}", "env.safety=none"]
+    return make_env(validate(compose_config(overrides)), num_envs, seed, corridor=corridor)
 
 
 def test_collected_episodes_agree_with_the_training_metrics():
@@ -298,7 +299,8 @@ def test_collected_episodes_agree_with_the_training_metrics():
 def test_collected_episodes_keep_each_robots_collision_events():
     # A circle of 7 that runs to its centre, then sideways: robots bump into each other, and
     # then into the walls.
-    config = validate(compose_config(["formation=circle", "n_robots=7", "env.max_steps=120"]))
+    overrides = ["formation=circle", "n_robots=7", "env.max_steps=120", "env.safety=none"]
+    config = validate(compose_config(overrides))
     env = make_env(config, 4, 11, corridor="narrowing")
 
     def policy(td):

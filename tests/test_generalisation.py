@@ -501,19 +501,47 @@ def test_the_failure_breakdown_measures_corridors_and_splits_every_episode():
     assert share == pytest.approx(100 * ep.robot_hit.float().mean().item(), abs=0.06)
 
 
-def test_the_shipped_policies_load_and_act():
+def test_the_braking_layer_benchmark_compares_with_and_without(tmp_path, monkeypatch):
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location(
+        "braking_layer", REPO / "benchmarks" / "braking_layer.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "braking"
+    argv = ["braking_layer.py", "--episodes", "3", "--formations", "wedge", "--corridors"]
+    argv += ["bridge", "--methods", "lf", "greedy", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    module.main()
+    rows = json.loads(out.with_suffix(".json").read_text())
+    got = {(r["method"], r["safety"]): r["sr"] for r in rows}
+    assert set(got) == {(m, s) for m in ("lf", "greedy") for s in ("none", "brake")}
+    assert got["greedy", "none"] < got["greedy", "brake"]
+    assert (
+        "| wedge | bridge | 5 | greedy (– seeds) | – | brake |"
+        in out.with_suffix(".md").read_text()
+    )
+
+
+@pytest.mark.parametrize(
+    ("folder", "safety"), [("checkpoints", "none"), ("checkpoints/brake", "brake")]
+)
+def test_the_shipped_policies_load_and_act(folder, safety):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from afor_trl.checkpoint import load_policy
     from afor_trl.config import config_with_overrides
     from afor_trl.modules import make_afor_actor_critic
 
-    manifest = json.loads((REPO / "checkpoints" / "manifest.json").read_text())
+    manifest = json.loads((REPO / folder / "manifest.json").read_text())
     assert {m["formation"][0] for m in manifest} == {"circle", "wedge", "line"}
     for entry in manifest:
-        policy = load_policy(REPO / "checkpoints" / entry["file"])
+        policy = load_policy(REPO / folder / entry["file"])
         config = validate(config_with_overrides(policy["config"]))
         assert config.seed == entry["seed"] and policy["run_frames"] == entry["frames"]
+        assert config.env.safety == safety
         env = make_env(config, 2, split_seed("test", 0), n_robots=7)
         actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
         actor.load_state_dict(policy["actor"])
