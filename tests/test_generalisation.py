@@ -426,11 +426,11 @@ def test_the_generalisation_report_gathers_runs_and_exports_policies(multi_run, 
     assert run["formations"] == ["wedge", "line"] and run["frames"] == 1200
     text = module.report({"smoke": [run]}, 2, [3, 5])
     assert "| wedge | random (held-out draws) |" in text and "| line | narrowing |" in text
-    assert "executed with env.safety=none" in text
-    # The same policy executed with the braking layer: evaluated afresh, and said so.
-    braked = module.evaluate_run(multi_run, [3], episodes=2, safety="brake")
-    assert (braked["trained_safety"], braked["safety"]) == ("none", "brake")
-    assert "executed with env.safety=brake" in module.report({"smoke": [braked]}, 2, [3])
+    assert "Trained with env.safety=brake, executed with env.safety=brake" in text  # default
+    # The same policy executed without the braking layer: evaluated afresh, and said so.
+    plain = module.evaluate_run(multi_run, [3], episodes=2, safety="none")
+    assert (plain["trained_safety"], plain["safety"]) == ("brake", "none")
+    assert "executed with env.safety=none" in module.report({"smoke": [plain]}, 2, [3])
 
 
 def test_the_comparison_of_two_settings_marks_only_separated_seeds(tmp_path):
