@@ -138,10 +138,10 @@ class ScenarioConfig:
     drive: str = "holonomic"
     differential: dict | None = None
     # "none", or "brake": each robot's low-level controller caps the command's speed towards
-    # each teammate and its nearest wall so that it can still stop short of them (a braking
+    # each teammate and each wall segment so that it can still stop short of them (a braking
     # curve at a_max / 2, teammates sharing a gap equally, one step's move at most the gap),
     # keeping the rest of the command, so robots slide along each other instead of pressing
-    # on (Scenario._safe_command; README: "The safety layer").
+    # on (CorridorFormationSim._safe_command; README: "The braking layer").
     safety: str = "none"
     safety_margin: float = 0.02  # gap (m) the braking curve keeps to teammates and walls
     reward: RewardConfig = field(default_factory=RewardConfig)
