@@ -694,18 +694,19 @@ class CorridorFormationSim:
         """
         cfg = self.cfg
         a, dt, max_dv = 0.5 * cfg.a_max, cfg.dt, cfg.a_max * cfg.dt
-        rel = self._p.unsqueeze(1) - self._p.unsqueeze(2)  # [2, i, j, B]: p_j − p_i
-        d = _dot(rel, rel).add_(self._self_pair).sqrt_()  # [i, j, B]
+        # Constraints first, robots second: [.., j, i, B] is teammate j of robot i.
+        rel = self._p.unsqueeze(2) - self._p.unsqueeze(1)  # [2, j, i, B]: p_j − p_i
+        d = _dot(rel, rel).add_(self._self_pair).sqrt_()  # [j, i, B]
         gap = (d - (2 * cfg.radius + cfg.safety_margin)).clamp_(min=0)
         u = rel.div_(d)  # from i towards j
-        away = _dot(self._v.unsqueeze(1), u).sub_(max_dv).clamp_(min=0)  # j's, along u
+        away = _dot(self._v.unsqueeze(2), u).sub_(max_dv).clamp_(min=0)  # j's, along u
         cap = torch.minimum(gap.mul(0.5 * a).sqrt_(), gap / (2 * dt)).add_(away)
         wall = self._walls.vectors(self._p)  # [2, S, n, B]: i to each segment's nearest point
         wall_d = _dot(wall, wall).sqrt_().clamp_(min=1e-9)
         wall_gap = (wall_d - (cfg.radius + cfg.safety_margin)).clamp_(min=0)
         wall_cap = torch.minimum(wall_gap.mul(2 * a).sqrt_(), wall_gap / dt)
-        dirs = torch.cat([u.transpose(1, 2), wall.div_(wall_d)], dim=1)  # [2, n + S, n, B]
-        caps = torch.cat([cap.transpose(0, 1), wall_cap])  # [n + S, n, B]
+        dirs = torch.cat([u, wall.div_(wall_d)], dim=1)  # [2, n + S, n, B]
+        caps = torch.cat([cap, wall_cap])  # [n + S, n, B]
         for _ in range(4):
             excess = (_dot(command.unsqueeze(1), dirs) - caps).clamp_(min=0)  # [n + S, n, B]
             worst, k = excess.max(dim=0)
