@@ -41,7 +41,7 @@ from envs import (
     RewardConfig,
     formation_offsets,
 )
-from envs.scenario import ScenarioConfig
+from envs.scenario import SAFETY_LAYERS, ScenarioConfig
 
 __all__ = [
     "AlgoConfig",
@@ -300,14 +300,28 @@ class EnvConfig:
     differential: dict[str, Any] = field(default_factory=dict)
     safety: str = ScenarioConfig.safety  # none | brake: the low-level braking layer
     safety_margin: float = ScenarioConfig.safety_margin
+    # The layer the policy is evaluated and executed with: validation (best_checkpoint.pt),
+    # the end-of-run test, afor_trl.evaluate's and the export's default; null: safety's.
+    # E.g. safety=none eval_safety=brake trains without the layer and selects with it.
+    eval_safety: str | None = None
 
     def __post_init__(self) -> None:
+        if self.eval_safety not in (None, *SAFETY_LAYERS):
+            raise ValueError(
+                f"eval_safety must be null or one of {SAFETY_LAYERS}, got {self.eval_safety!r}"
+            )
         # The simulator's own checks, without building a simulator.
         ScenarioConfig(**self.options())
+
+    @property
+    def executed_safety(self) -> str:
+        """The braking layer the policy is evaluated and executed with."""
+        return self.safety if self.eval_safety is None else self.eval_safety
 
     def options(self) -> dict[str, Any]:
         """The keyword options of ``CorridorFormationEnv``."""
         options = dataclasses.asdict(self)
+        del options["eval_safety"]
         if not isinstance(options["features"], str):
             options["features"] = tuple(options["features"])
         return options
@@ -512,6 +526,13 @@ class Config:
         """``(formation, n_robots)`` of every task the run trains on together: each formation
         at each team size."""
         return tuple((f, n) for f in self.formation.names for n in self.team_sizes)
+
+    def executed(self) -> Config:
+        """A copy of this config as its policy is evaluated and executed: ``env.safety`` is
+        ``env.eval_safety`` where that is set (validation and test of a run, the default of
+        ``afor_trl.evaluate`` and of the export), training's own where it is null."""
+        env = dataclasses.replace(self.env, safety=self.env.executed_safety, eval_safety=None)
+        return dataclasses.replace(self, env=env)
 
 
 ConfigStore.instance().store(name="config_schema", node=Config)

@@ -74,6 +74,7 @@ from afor_trl.metrics import (
 from afor_trl.modules import make_afor_actor_critic
 from envs import CORRIDORS, FORMATIONS
 from envs.heuristics import Greedy, LeaderFollower
+from envs.scenario import SAFETY_LAYERS
 
 __all__ = [
     "LEARNED",
@@ -188,8 +189,8 @@ class EvaluateConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.drive not in (None, "holonomic", "differential"):
             raise ValueError(f"drive must be holonomic or differential, got {self.drive!r}")
-        if self.safety not in (None, "none", "brake"):
-            raise ValueError(f"safety must be none or brake, got {self.safety!r}")
+        if self.safety not in (None, *SAFETY_LAYERS):
+            raise ValueError(f"safety must be one of {SAFETY_LAYERS}, got {self.safety!r}")
         _ = self.perturbation  # its own checks
         if self.execution not in ("central", "decentralised"):
             raise ValueError(f"execution must be central or decentralised, got {self.execution!r}")
@@ -354,7 +355,7 @@ def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
                 f"checkpoints {reference[0]} and {path} were trained with different setups "
                 f"({', '.join(keys)}): a list of checkpoints is the training seeds of one method"
             )
-        configs.append(config)
+        configs.append(config.executed())  # with the braking layer it was selected with
         actors.append(_actor(config, state))
         seeds.append(config.seed)
     if len(set(seeds)) != len(seeds):
@@ -370,7 +371,7 @@ def lf_method(formation: str, n_robots: int, device: str = "cpu", name: str = "l
     config = validate(
         compose_config([f"formation={base}", f"n_robots={n_robots}", f"device={device}"])
     )
-    config.env.safety = "none"
+    config.env.safety, config.env.eval_safety = "none", None
     return Method(name, config, [], [], [])
 
 

@@ -252,13 +252,14 @@ def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: 
     """Trains one missing policy with the recipe (a subprocess, as a user would run it) and
     exports its best checkpoint (chosen on the validation split) to ``out/checkpoints``."""
     run_dir = out / "runs" / f"{method}_{formation}_s{seed}"
-    # The paper's setting: no braking layer (the training default), as for L&F; the user's
-    # train_overrides come last and may turn it on.
+    # The paper's setting: no braking layer in training, selection or test (the default
+    # recipe has one), as for L&F; the user's train_overrides come last and may turn it on.
     overrides = [
         f"algo={method}",
         f"formation={formation}",
         f"seed={seed}",
         "env.safety=none",
+        "env.eval_safety=null",
         *cfg.train_overrides,
     ]
     command = [sys.executable, "-m", "afor_trl.train", *overrides, f"hydra.run.dir={run_dir}"]

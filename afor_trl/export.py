@@ -148,7 +148,7 @@ def export_policy(
             an export whose actions differ from the policy's.
     """
     state = load_policy(checkpoint, "cpu")
-    config = validate(config_with_overrides(state["config"], ["device=cpu"]))
+    config = validate(config_with_overrides(state["config"], ["device=cpu"])).executed()
     has_onnx = all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "onnxruntime"))
     if onnx and not has_onnx:
         raise ConfigError(
@@ -258,7 +258,8 @@ def export_policy(
             "a_max·dt; a robot controller should do the same",
             "safety": sim.safety,
             "safety_margin_m": sim.safety_margin,
-            "safety_note": "brake: the policy was trained with the braking layer between its "
+            "safety_note": "brake: the policy was selected and tested with the braking layer "
+            "between its "
             "command and the robot (envs.scenario.CorridorFormationSim._safe_command: the speed "
             "towards each teammate and wall capped so that the robot can still stop, at "
             "a_max/2, margin safety_margin_m); run the same layer on the robot. none: no layer",

@@ -350,7 +350,7 @@ def make_tasks(config: Config) -> list[Task]:
     validation episodes from the ``validation`` split's (:func:`~afor_trl.evaluation.split_seed`;
     a single task's are the run's ``seed`` and ``seed + 1_000_003``, as in earlier versions)."""
     tc, tasks = config.train, []
-    share = len(config.tasks)
+    share, executed = len(config.tasks), config.executed()
     for k, (formation, n) in enumerate(config.tasks):
         eval_seed = split_seed("validation", config.seed, k)
         offsets = formation_template(config, formation, n).to(config.device)
@@ -366,7 +366,7 @@ def make_tasks(config: Config) -> list[Task]:
                     n_robots=n,
                 ),
                 eval_env=make_env(
-                    config,
+                    executed,
                     math.ceil(tc.eval_episodes / share),
                     eval_seed,
                     formation=formation,
@@ -723,7 +723,7 @@ def run_test(config: Config, actor: nn.Module, best_path: Path, run_dir: Path) -
     sizes = dict.fromkeys([*config.team_sizes, *(tc.test_team_sizes or [])])
     cells = test_cells(config, list(sizes))
     tick = time.perf_counter()
-    rows = evaluate_cells(actor, config, cells, episodes=tc.test_episodes, split="test")
+    rows = evaluate_cells(actor, config.executed(), cells, episodes=tc.test_episodes, split="test")
     path = run_dir / TEST_METRICS_NAME
     write_test_report(rows, path, f"Test split of {best_path}")
     log.info(

@@ -64,6 +64,8 @@ def evaluate_run(source: Path, sizes: list[int], episodes: int, safety: str | No
     executed with its own ``env.safety`` or with ``safety``."""
     best, config, actor = load_run(source)
     trained_safety = config.env.safety
+    config = config.executed()
+    tested_safety = config.env.safety  # the layer of the run's own test
     if safety is not None:
         config.env.safety = safety
     cells = [(c, f, n) for c in CORRIDORS for f in config.formation.names for n in sizes]
@@ -71,7 +73,7 @@ def evaluate_run(source: Path, sizes: list[int], episodes: int, safety: str | No
     # The run's own end-of-run test (the same split, the same policy) where it holds the cells.
     tested = source / TEST_METRICS_NAME
     done = json.loads(tested.read_text()) if tested.is_file() else []
-    if config.env.safety != trained_safety:  # that test ran with the run's own layer
+    if config.env.safety != tested_safety:  # that test ran with the run's own layer
         done = []
     done = {(r["corridor"], r["formation"], r["n_robots"]): r for r in done}
     if all(cell in done and done[cell]["episodes"] == episodes for cell in cells):
@@ -107,6 +109,7 @@ def draw_episodes(source: Path, n: int, path: Path, safety: str | None = None) -
     from envs.render import draw_frame
 
     _, config, actor = load_run(source)
+    config = config.executed()
     config.env.safety = safety or config.env.safety
     fig = Figure(figsize=(3.2 * len(CORRIDORS), 5.5))
     axes = fig.subplots(1, len(CORRIDORS))

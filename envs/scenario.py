@@ -113,6 +113,9 @@ class RewardConfig:
         }
 
 
+SAFETY_LAYERS = ("none", "brake")  # ScenarioConfig.safety
+
+
 @dataclass
 class ScenarioConfig:
     """Physical and episode settings (SPEC §1); every field is a keyword option of the sim."""
@@ -163,8 +166,8 @@ class ScenarioConfig:
             raise ValueError(f"gate_margin must be a number >= 0, got {self.gate_margin!r}")
         if self.drive not in ("holonomic", "differential"):
             raise ValueError(f"drive must be 'holonomic' or 'differential', got {self.drive!r}")
-        if self.safety not in ("none", "brake"):
-            raise ValueError(f"safety must be 'none' or 'brake', got {self.safety!r}")
+        if self.safety not in SAFETY_LAYERS:
+            raise ValueError(f"safety must be one of {SAFETY_LAYERS}, got {self.safety!r}")
         if not (isinstance(self.safety_margin, int | float) and self.safety_margin >= 0):
             raise ValueError(f"safety_margin must be a number >= 0, got {self.safety_margin!r}")
         if self.differential is not None:
