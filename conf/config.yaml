@@ -55,6 +55,10 @@ env:
   # policies of checkpoints/ and results/table1.md); brake is the generalising recipe
   # (results/generalisation.md, results/braking_layer.md).
   safety: brake
+  # The layer of validation (best_checkpoint.pt), the end-of-run test and the policy's default
+  # execution (afor_trl.evaluate, the export); null: safety's. safety=none eval_safety=brake
+  # trains without the layer and selects with it.
+  eval_safety: null
 
 hydra:
   run:

@@ -578,6 +578,7 @@ def test_experiments_train_what_is_missing(tmp_path):
     )
     assert manifest[0]["code_version"] and manifest[0]["config"]["seed"] == 3
     assert manifest[0]["config"]["env"]["safety"] == "none"  # the paper's setting, as for L&F
+    assert manifest[0]["config"]["env"]["eval_safety"] is None  # selected and tested so too
     assert (tmp_path / "out" / "team_sizes.png").is_file()
     assert "CFI δ=0.5" in (tmp_path / "out" / "team_sizes.md").read_text()
 

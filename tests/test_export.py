@@ -14,7 +14,7 @@ import pytest
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from afor_trl.checkpoint import load_policy
+from afor_trl.checkpoint import load_policy, save_checkpoint
 from afor_trl.config import config_with_overrides, validate
 from afor_trl.evaluation import make_env, split_seed
 from afor_trl.export import export_policy
@@ -54,7 +54,12 @@ np.savez(folder + "/outputs.npz", **out)
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     folder = tmp_path_factory.mktemp("export")
-    description = export_policy(POLICY, folder, episodes=1)
+    # The shipped policy (trained without the braking layer), as selected with it: the
+    # export describes the layer the policy is executed with (env.eval_safety).
+    state = load_policy(POLICY)
+    state["config"]["env"]["eval_safety"] = "brake"
+    save_checkpoint(state, folder / "policy_in.pt")
+    description = export_policy(folder / "policy_in.pt", folder, episodes=1)
     return folder, description
 
 
@@ -102,7 +107,7 @@ def test_the_description_says_what_goes_in_and_out(exported):
     assert description["interface"]["outputs"]["action"]["units"] == "m/s"
     assert description["comm_radius_m"] == 2.0 and description["control_period_s"] == 0.05
     assert description["limits"]["v_max"] == 1.0
-    assert description["limits"]["safety"] == "none"  # this shipped policy trained without
+    assert description["limits"]["safety"] == "brake"  # trained without, executed with it
     assert set(description["formation"]["circle"]) == {"3", "5", "7", "9"}
     assert description["files"] == {"pt2": "policy.pt2", "onnx": "policy.onnx"}
     check = description["check"]["max_abs_diff"]

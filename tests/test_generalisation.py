@@ -198,7 +198,7 @@ def multi_run(tmp_path_factory) -> Path:
     run_dir = tmp_path_factory.mktemp("multi")
     overrides = [*SMOKE, *SMALL_MODEL, "n_robots=[3,5]", "formation.name=[wedge,line]"]
     overrides += ["corridor=random", "train.total_frames=1200", "train.curriculum=success"]
-    overrides += ["train.curriculum_threshold=0", "train.curriculum_step=0.25", "threads=2"]
+    overrides += ["train.curriculum_threshold=0", "train.curriculum_step=0.25", "threads=1"]
     overrides += ["train.eval_every=2", "train.test_team_sizes=[7]"]
     train(compose_config(overrides), run_dir)
     return run_dir
@@ -548,3 +548,47 @@ def test_the_shipped_policies_load_and_act(folder, safety):
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             action = actor(env.reset())["agents", "action"]
         assert action.shape == (2, 7, 2) and torch.isfinite(action).all()
+
+
+# --- env.eval_safety: train without the braking layer, select, test and execute with it --------
+
+
+def test_eval_safety_selects_and_tests_with_a_layer_that_training_does_not_use():
+    config = validate(
+        compose_config(["env.safety=none", "env.eval_safety=brake", "n_robots=[3,5]"])
+    )
+    assert "eval_safety" not in config.env.options()  # not a simulator option
+    executed = config.executed()
+    assert (executed.env.safety, executed.env.eval_safety) == ("brake", None)
+    assert (config.env.safety, config.env.eval_safety) == ("none", "brake")  # a copy
+    tasks = make_tasks(config)
+    assert [t.env.sim.cfg.safety for t in tasks] == ["none", "none"]  # training
+    assert [t.eval_env.sim.cfg.safety for t in tasks] == ["brake", "brake"]  # validation
+    # null: evaluation uses training's own layer.
+    assert validate(compose_config(["env.safety=none"])).executed().env.safety == "none"
+    with pytest.raises(ConfigError, match="eval_safety must be null or one of"):
+        validate(compose_config(["env.eval_safety=airbag"]))
+
+
+def test_a_policy_selected_with_the_layer_is_evaluated_and_reported_with_it(tmp_path):
+    import importlib.util
+
+    from afor_trl.checkpoint import load_policy, save_checkpoint
+    from afor_trl.evaluate import load_method
+
+    policy = load_policy(REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt")
+    policy["config"]["env"]["eval_safety"] = "brake"  # trained without the layer (before it)
+    policy["config"]["env"]["max_steps"] = 20  # short episodes: only the layer is checked
+    save_checkpoint(policy, tmp_path / "policy.pt")
+    method = load_method([tmp_path / "policy.pt"])
+    assert (method.config.env.safety, method.config.env.eval_safety) == ("brake", None)
+    spec = importlib.util.spec_from_file_location(
+        "generalisation", REPO / "benchmarks" / "generalisation.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    run = module.evaluate_run(tmp_path / "policy.pt", [3], episodes=1)
+    assert (run["trained_safety"], run["safety"]) == ("none", "brake")
+    assert "Trained with env.safety=none, executed with env.safety=brake" in module.report(
+        {"wedge": [run]}, 1, [3]
+    )
