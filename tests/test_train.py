@@ -138,6 +138,7 @@ def test_resume_continues_exactly_as_if_never_stopped(tmp_path, monkeypatch):
     overrides = [*SMOKE, *SMALL_MODEL, "env.max_steps=30", "train.total_frames=1600"]
     overrides += ["train.eval_every=2", "train.checkpoint_every=10"]
     train(compose_config(overrides), tmp_path / "straight")
+    handler = signal.getsignal(signal.SIGINT)  # SIG_IGN in a pytest-xdist worker
 
     # Ctrl-C during iteration 3: the run ends that iteration, saves it and stops.
     log = RunLog.log
@@ -153,7 +154,7 @@ def test_resume_continues_exactly_as_if_never_stopped(tmp_path, monkeypatch):
     monkeypatch.undo()
     interrupted = torch.load(tmp_path / "interrupted" / "checkpoint.pt", weights_only=True)
     assert interrupted["iteration"] == 3
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is handler  # the run restored it
 
     checkpoint = tmp_path / "interrupted" / "checkpoint.pt"
     train(compose_config([*overrides, f"resume={checkpoint}"]), tmp_path / "resumed")
