@@ -51,14 +51,14 @@ env:
   # teams that all aimed at one point jammed (results/generalisation.md).
   waypoints: gate
   # The braking layer (README: "The braking layer"): each robot's command is capped towards
-  # teammates and walls so that it can still stop. none is the paper's setting (the shipped
-  # policies of checkpoints/ and results/table1.md); brake is the generalising recipe
-  # (results/generalisation.md, results/braking_layer.md).
-  safety: brake
-  # The layer of validation (best_checkpoint.pt), the end-of-run test and the policy's default
-  # execution (afor_trl.evaluate, the export); null: safety's. safety=none eval_safety=brake
-  # trains without the layer and selects with it.
-  eval_safety: null
+  # teammates and walls so that it can still stop. safety is the layer of training: none, the
+  # paper's setting (as for the policies of checkpoints/ and results/table1.md), or brake.
+  safety: none
+  # The layer of validation (which best_checkpoint.pt is), the end-of-run test and the
+  # policy's default execution (afor_trl.evaluate, the export); null: safety's. The recipe
+  # trains without the layer and selects and tests with it: it scored higher than training
+  # with it (results/generalisation_select_brake.md, results/generalisation_brake.md).
+  eval_safety: brake
 
 hydra:
   run:

@@ -426,10 +426,10 @@ def test_the_generalisation_report_gathers_runs_and_exports_policies(multi_run, 
     assert run["formations"] == ["wedge", "line"] and run["frames"] == 1200
     text = module.report({"smoke": [run]}, 2, [3, 5])
     assert "| wedge | random (held-out draws) |" in text and "| line | narrowing |" in text
-    assert "Trained with env.safety=brake, executed with env.safety=brake" in text  # default
+    assert "Trained with env.safety=none, executed with env.safety=brake" in text  # default
     # The same policy executed without the braking layer: evaluated afresh, and said so.
     plain = module.evaluate_run(multi_run, [3], episodes=2, safety="none")
-    assert (plain["trained_safety"], plain["safety"]) == ("brake", "none")
+    assert (plain["trained_safety"], plain["safety"]) == ("none", "none")
     assert "executed with env.safety=none" in module.report({"smoke": [plain]}, 2, [3])
 
 
@@ -526,9 +526,14 @@ def test_the_braking_layer_benchmark_compares_with_and_without(tmp_path, monkeyp
 
 
 @pytest.mark.parametrize(
-    ("folder", "safety"), [("checkpoints", "none"), ("checkpoints/brake", "brake")]
+    ("folder", "safety", "executed"),
+    [
+        ("checkpoints", "none", "none"),
+        ("checkpoints/brake", "brake", "brake"),
+        ("checkpoints/select_brake", "none", "brake"),
+    ],
 )
-def test_the_shipped_policies_load_and_act(folder, safety):
+def test_the_shipped_policies_load_and_act(folder, safety, executed):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from afor_trl.checkpoint import load_policy
@@ -541,7 +546,7 @@ def test_the_shipped_policies_load_and_act(folder, safety):
         policy = load_policy(REPO / folder / entry["file"])
         config = validate(config_with_overrides(policy["config"]))
         assert config.seed == entry["seed"] and policy["run_frames"] == entry["frames"]
-        assert config.env.safety == safety
+        assert (config.env.safety, config.executed().env.safety) == (safety, executed)
         env = make_env(config, 2, split_seed("test", 0), n_robots=7)
         actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
         actor.load_state_dict(policy["actor"])
@@ -565,7 +570,8 @@ def test_eval_safety_selects_and_tests_with_a_layer_that_training_does_not_use()
     assert [t.env.sim.cfg.safety for t in tasks] == ["none", "none"]  # training
     assert [t.eval_env.sim.cfg.safety for t in tasks] == ["brake", "brake"]  # validation
     # null: evaluation uses training's own layer.
-    assert validate(compose_config(["env.safety=none"])).executed().env.safety == "none"
+    plain = validate(compose_config(["env.safety=none", "env.eval_safety=null"]))
+    assert plain.executed().env.safety == "none"
     with pytest.raises(ConfigError, match="eval_safety must be null or one of"):
         validate(compose_config(["env.eval_safety=airbag"]))
 

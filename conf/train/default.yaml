@@ -7,8 +7,10 @@
 # each per batch) takes about 2.5 s per iteration on one CPU thread; 120 sub-envs and
 # 2,000-frame minibatches are 1.4x and 1.15x cheaper per iteration than 60 and 1,000 with four
 # tasks (the per-step and per-call overheads are per task).
-# With the braking layer (env.safety=brake) the validation SR is at 0.95-0.99 by 240k frames
-# (results/generalisation.md); without it 2.4M frames were needed to plateau near 0.6.
+# Validated with the braking layer (env.eval_safety=brake), the validation SR is 0.97-1.00 at
+# every evaluation from 240k frames, about 10-12 min on one CPU thread
+# (results/generalisation_select_brake.md); validated without it, 2.4M frames were needed to
+# plateau near 0.6 (results/generalisation.md). 1.2M frames did not score higher (ibid.).
 total_frames: 600_000
 frames_per_batch: 6_000
 num_envs: 120  # 50 steps per sub-env per batch
