@@ -27,7 +27,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from torch import Tensor
 
@@ -540,7 +540,9 @@ ConfigStore.instance().store(name="config_schema", node=Config)
 
 def _join(value: Any) -> str:
     """``a-b-c`` for a list, the value itself otherwise: run-directory names of list keys."""
-    return "-".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
+    # OmegaConf passes a list key as a ListConfig
+    listlike = isinstance(value, list | tuple | ListConfig)
+    return "-".join(map(str, value)) if listlike else str(value)
 
 
 if not OmegaConf.has_resolver("afor_join"):

@@ -251,4 +251,7 @@ def test_list_keys_make_readable_run_directory_names():
     from afor_trl.config import _join
 
     assert _join([3, 5, 7]) == "3-5-7" and _join("wedge") == "wedge"
+    # as Hydra resolves the run directory: the resolver gets a ListConfig
+    names = OmegaConf.create({"n_robots": [3, 5, 7], "dir": "n${afor_join:${n_robots}}"})
+    assert names.dir == "n3-5-7"
     assert "${afor_join:${n_robots}}" in (config_dir() / "config.yaml").read_text()
