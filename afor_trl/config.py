@@ -313,11 +313,6 @@ class EnvConfig:
         # The simulator's own checks, without building a simulator.
         ScenarioConfig(**self.options())
 
-    @property
-    def executed_safety(self) -> str:
-        """The braking layer the policy is evaluated and executed with."""
-        return self.safety if self.eval_safety is None else self.eval_safety
-
     def options(self) -> dict[str, Any]:
         """The keyword options of ``CorridorFormationEnv``."""
         options = dataclasses.asdict(self)
@@ -531,7 +526,8 @@ class Config:
         """A copy of this config as its policy is evaluated and executed: ``env.safety`` is
         ``env.eval_safety`` where that is set (validation and test of a run, the default of
         ``afor_trl.evaluate`` and of the export), training's own where it is null."""
-        env = dataclasses.replace(self.env, safety=self.env.executed_safety, eval_safety=None)
+        safety = self.env.safety if self.env.eval_safety is None else self.env.eval_safety
+        env = dataclasses.replace(self.env, safety=safety, eval_safety=None)
         return dataclasses.replace(self, env=env)
 
 

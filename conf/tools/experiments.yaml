@@ -20,7 +20,8 @@ formations: null  # table1: circle, wedge, line; team_sizes: wedge
 corridors: null  # both: narrowing, random
 sizes: null  # table1: 5; team_sizes: 3, 5, 7, 9
 train_overrides: []  # extra overrides of the training runs that source=train starts (they
-# train with env.safety=none, the paper's setting, unless these say env.safety=brake)
+# train, select and test with env.safety=none env.eval_safety=null, the paper's setting,
+# unless these say otherwise, e.g. env.eval_safety=brake)
 plots: true  # table1_trajectories_<formation>.png, team_sizes.png
 device: cpu  # or cuda
 threads: 1
