@@ -1,6 +1,6 @@
 """Evaluate trained policies, or the L&F heuristic, with every metric of SPEC §6.
 
-    python -m afor_trl.evaluate checkpoint=checkpoints/afor_wedge_n3-5-7-9_random_s0.pt
+    python -m afor_trl.evaluate checkpoint=checkpoints/no_layer/afor_wedge_n3-5-7-9_random_s0.pt
     python -m afor_trl.evaluate checkpoint='[a.pt,b.pt,c.pt]' corridor=narrowing n_robots=5
     python -m afor_trl.evaluate algo=lf formation=line corridor=bridge n_robots=7
     python -m afor_trl.evaluate checkpoint=a.pt corridor=my_corridor.yaml out=eval/mine

@@ -119,7 +119,7 @@ class ExperimentsConfig:
 
     experiment: str = "table1"  # table1 | team_sizes
     source: str = "checkpoints"  # checkpoints: evaluate what is there; train: train the rest
-    checkpoints: str = "checkpoints"  # folder of policy files
+    checkpoints: str = "checkpoints/no_layer"  # folder of policy files
     out: str = "outputs/experiments"
     episodes: int = 100  # per cell and training seed
     seed: int = 0  # of the episodes
@@ -239,7 +239,7 @@ def export_run(run_dir: Path, folder: Path, **notes: Any) -> dict[str, Any]:
 
 
 def shipped_method(
-    method: str, formation: str, folder: str | Path = "checkpoints"
+    method: str, formation: str, folder: str | Path = "checkpoints/no_layer"
 ) -> Method | None:
     """Every training seed of ``method``'s recipe policies for ``formation`` in ``folder``
     (:func:`find_policies`), as one :class:`Method`; ``None`` when there is none."""

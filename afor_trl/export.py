@@ -1,6 +1,6 @@
 """Export a trained policy for robots: ONNX (``onnxruntime``, no torch needed) and ``torch.export``.
 
-    python -m afor_trl.export checkpoints/afor_wedge_n3-5-7-9_random_s0.pt --out exported/wedge
+    python -m afor_trl.export checkpoints/no_layer/afor_wedge_n3-5-7-9_random_s0.pt --out exported/wedge
 
 Writes to ``--out``:
 

@@ -65,7 +65,7 @@ def main() -> None:
     for formation in args.formations:
         runs = []
         if "shipped" in args.methods:
-            shipped = shipped_method("afor", formation, REPO / "checkpoints")
+            shipped = shipped_method("afor", formation, REPO / "checkpoints" / "no_layer")
             runs += [(shipped, "none", s) for s in ("none", "brake")]
         if "variant" in args.methods and args.variant:
             runs.append((shipped_method("afor", formation, args.variant), "brake", "brake"))

@@ -60,7 +60,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for name in ("afor", "dgnn"):
-        method = shipped_method(name, args.formation, REPO / "checkpoints")
+        method = shipped_method(name, args.formation, REPO / "checkpoints" / "no_layer")
         if method is None:
             lines.append(f"| {name} | 0 | – | no policy file in checkpoints/ | | | | |")
             continue

@@ -45,7 +45,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for formation in ("circle", "wedge", "line"):
-        afor = shipped_method("afor", formation, REPO / "checkpoints")
+        afor = shipped_method("afor", formation, REPO / "checkpoints" / "no_layer")
         for corridor in ("narrowing", "random"):
             for drive in ("holonomic", "differential"):
                 for method in (afor, lf_method(formation, 5)):

@@ -1,7 +1,7 @@
 """Where a policy fails on held-out random corridors: SR by the corridor's narrowest width,
 its total turning and its length.
 
-    python benchmarks/failures_by_width.py checkpoints/afor_wedge_n3-5-7-9_random_s0.pt \
+    python benchmarks/failures_by_width.py checkpoints/no_layer/afor_wedge_n3-5-7-9_random_s0.pt \
         --formation wedge --sizes 5 9 --episodes 200 --out results/failures_by_width.md
 
 Episodes come from the test split (``afor_trl.evaluate.evaluate_method``, deterministic policy,

@@ -60,7 +60,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for formation in args.formations:
-        method = shipped_method("afor", formation, REPO / "checkpoints")
+        method = shipped_method("afor", formation, REPO / "checkpoints" / "no_layer")
         for corridor in ("narrowing", "random"):
             base = None
             for perturbation in PERTURBATIONS:

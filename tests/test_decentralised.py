@@ -18,7 +18,7 @@ from afor_trl.evaluation import make_env
 from afor_trl.modules import AGGREGATIONS, AFORMessagePassing, make_afor_actor_critic, radius_graph
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt"
+POLICY = REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt"
 
 
 @pytest.mark.parametrize("aggregation", AGGREGATIONS)

@@ -49,7 +49,7 @@ from envs import Corridor, formation_offsets
 from envs.heuristics import LeaderFollower
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt"
+POLICY = REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt"
 R = 0.13
 ROW_KEYS = {
     "method",
@@ -463,7 +463,7 @@ def test_evaluate_refuses_bad_requests_before_any_rollout(tmp_path):
     with pytest.raises(ConfigError, match="repeat a training seed"):
         load_method([POLICY, POLICY])
     with pytest.raises(ConfigError, match="different setups"):
-        load_method([POLICY, REPO / "checkpoints" / "afor_line_n3-5-7-9_random_s1.pt"])
+        load_method([POLICY, REPO / "checkpoints" / "no_layer" / "afor_line_n3-5-7-9_random_s1.pt"])
     with pytest.raises(ConfigError, match="are afor.s policies"):
         evaluate_run(EvaluateConfig(checkpoint=str(POLICY), algo="bl"), tmp_path)
     # A corridor the team cannot be set up in, and corridor files that are not corridors.

@@ -21,7 +21,7 @@ from afor_trl.export import export_policy
 from afor_trl.modules import make_afor_actor_critic
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = REPO / "checkpoints" / "afor_circle_n3-5-7-9_random_s1.pt"
+POLICY = REPO / "checkpoints" / "no_layer" / "afor_circle_n3-5-7-9_random_s1.pt"
 
 # Run in a fresh interpreter: the packages of this project cannot be imported there.
 LOADER = """

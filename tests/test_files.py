@@ -16,7 +16,7 @@ from afor_trl.files import FileSpecError, is_file_spec, load_corridor_file, load
 from afor_trl.train import train
 
 REPO = Path(__file__).resolve().parent.parent
-POLICY = REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt"
+POLICY = REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt"
 CORRIDOR = "centreline: [[0, -2], [0, -0.5], [0.4, 0.5], [0, 2]]\nwidths: [2.0, 1.1, 1.1, 2.0]\n"
 DIAMOND = "offsets: [[0, 0.4], [-0.35, -0.2], [0.35, -0.2], [0, -0.6]]\n"
 

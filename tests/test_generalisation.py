@@ -489,7 +489,7 @@ def test_the_failure_breakdown_measures_corridors_and_splits_every_episode():
     assert sorted(module.run_lengths(hits).tolist()) == [1, 2, 4]
     from afor_trl.evaluate import evaluate_method, load_method
 
-    method = load_method([REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt"])
+    method = load_method([REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt"])
     _, ep = evaluate_method(method, "wedge", "random", 3, episodes=6, seed=7)
     rows = module.rows_for(ep, 3, method.config.env.max_steps)
     counts = [int(r.split("|")[3]) for r in rows]
@@ -527,11 +527,7 @@ def test_the_braking_layer_benchmark_compares_with_and_without(tmp_path, monkeyp
 
 @pytest.mark.parametrize(
     ("folder", "safety", "executed"),
-    [
-        ("checkpoints", "none", "none"),
-        ("checkpoints/brake", "brake", "brake"),
-        ("checkpoints/select_brake", "none", "brake"),
-    ],
+    [("no_layer", "none", "none"), ("default", "none", "brake")],
 )
 def test_the_shipped_policies_load_and_act(folder, safety, executed):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -540,10 +536,12 @@ def test_the_shipped_policies_load_and_act(folder, safety, executed):
     from afor_trl.config import config_with_overrides
     from afor_trl.modules import make_afor_actor_critic
 
-    manifest = json.loads((REPO / folder / "manifest.json").read_text())
+    manifest = json.loads((REPO / "checkpoints" / "manifest.json").read_text())
+    manifest = [e for e in manifest if e["file"].startswith(f"{folder}/")]
     assert {m["formation"][0] for m in manifest} == {"circle", "wedge", "line"}
+    assert {p.relative_to(REPO / "checkpoints").as_posix() for p in (REPO / "checkpoints" / folder).glob("*.pt")} == {e["file"] for e in manifest}
     for entry in manifest:
-        policy = load_policy(REPO / folder / entry["file"])
+        policy = load_policy(REPO / "checkpoints" / entry["file"])
         config = validate(config_with_overrides(policy["config"]))
         assert config.seed == entry["seed"] and policy["run_frames"] == entry["frames"]
         assert (config.env.safety, config.executed().env.safety) == (safety, executed)
@@ -582,7 +580,7 @@ def test_a_policy_selected_with_the_layer_is_evaluated_and_reported_with_it(tmp_
     from afor_trl.checkpoint import load_policy, save_checkpoint
     from afor_trl.evaluate import load_method
 
-    policy = load_policy(REPO / "checkpoints" / "afor_wedge_n3-5-7-9_random_s0.pt")
+    policy = load_policy(REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt")
     policy["config"]["env"]["eval_safety"] = "brake"  # trained without the layer (before it)
     policy["config"]["env"]["max_steps"] = 20  # short episodes: only the layer is checked
     save_checkpoint(policy, tmp_path / "policy.pt")

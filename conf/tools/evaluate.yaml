@@ -1,5 +1,5 @@
 # Config of `python -m afor_trl.evaluate` (schema: afor_trl/evaluate.py, EvaluateConfig).
-#   python -m afor_trl.evaluate checkpoint=checkpoints/afor_wedge_n3-5-7-9_random_s0.pt n_robots=5
+#   python -m afor_trl.evaluate checkpoint=checkpoints/no_layer/afor_wedge_n3-5-7-9_random_s0.pt n_robots=5
 #   python -m afor_trl.evaluate checkpoint='[a.pt,b.pt,c.pt]' corridor=narrowing
 #   python -m afor_trl.evaluate algo=lf formation=line corridor=bridge
 #   python -m afor_trl.evaluate algo=greedy safety=brake corridor=random n_robots=5

@@ -9,7 +9,7 @@ defaults:
 
 experiment: table1  # table1 | team_sizes
 source: checkpoints  # checkpoints: evaluate the policy files there; train: train what is missing
-checkpoints: checkpoints  # folder of policy files (the repository's, by default)
+checkpoints: checkpoints/no_layer  # folder of policy files (the repository's, trained without the braking layer)
 out: outputs/experiments/${experiment}
 episodes: 100  # per cell and training seed, from the test split
 seed: 0  # of the episodes: the same for every method
