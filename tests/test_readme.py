@@ -1,4 +1,5 @@
-"""The README's Python examples run as written."""
+"""The README's Python examples run as written, and the user's guide names only files that
+exist."""
 
 import re
 from pathlib import Path
@@ -7,7 +8,18 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+# The user's guide: the README and the reference pages it links (docs/design_notes.md, a record
+# of what was tried, may name reports that are gone).
+DOCS = ("definitions", "implementation", "metrics", "deployment")
+GUIDE = (README, *(ROOT / "docs" / f"{name}.md" for name in DOCS))
+# A repository path named in the text, e.g. `docs/metrics.md` or checkpoints/default/.
+REPO_PATH = re.compile(
+    r"(?<![\w./<-])((?:afor_trl|benchmarks|checkpoints|conf|docs|envs|notebooks|results|tests)"
+    r"/[\w./-]*\w)(?![\w<>*])"
+)
+LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")  # a markdown link's target, anchor dropped
 
 
 def test_readme_python_examples_run(tmp_path, monkeypatch):
@@ -34,3 +46,14 @@ def test_the_readme_builds_the_user_corridor_of_the_generalisation_test(tmp_path
         if "mine" in namespace:
             break
     assert torch.equal(namespace["mine"].walls, user_corridor().walls)
+
+
+def test_the_guide_names_only_files_that_exist():
+    missing = []
+    for page in GUIDE:
+        text = page.read_text()
+        missing += [f"{page.name}: {p}" for p in REPO_PATH.findall(text) if not (ROOT / p).exists()]
+        for target in LINK.findall(text):
+            if "://" not in target and not (page.parent / target).exists():
+                missing.append(f"{page.name}: ({target})")
+    assert not missing, missing
