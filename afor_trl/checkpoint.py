@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import pickle
 import struct
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -191,35 +192,90 @@ def policy_of(best: dict[str, Any], last: dict[str, Any] | None = None) -> dict[
     return policy
 
 
-def load_policy(path: str | Path, device: torch.device | str = "cpu") -> dict[str, Any]:
+def load_policy(
+    path: str | Path, device: torch.device | str = "cpu", key: str = "checkpoint"
+) -> dict[str, Any]:
     """A policy file of :func:`policy_of` or any training checkpoint, as a dict holding at
     least :data:`POLICY_KEYS`.
 
+    Args:
+        path: the file.
+        device: where its tensors go.
+        key: the option that named ``path``, for the messages (``checkpoint=...``, the key of
+            ``afor_trl.evaluate`` and ``afor_trl.experiments``).
+
     Raises:
-        ConfigError: ``path`` is neither.
+        ConfigError: ``path`` is neither, in one line that says what it is not.
     """
-    state = load_checkpoint(path, device)
+    state = load_checkpoint(path, device, key=key)
     missing = [k for k in POLICY_KEYS if k not in state]
     if missing:
-        raise ConfigError(f"{path} holds no policy: it lacks {missing}")
+        raise ConfigError(
+            f"{key}={str(path)!r} holds no policy: an afor_trl checkpoint without {missing}"
+        )
     return state
 
 
-def load_checkpoint(path: str | Path, device: torch.device | str) -> dict[str, Any]:
+# torch.save's two layouts: a zip archive with <name>/data.pkl, or (before torch 1.6, and with
+# _use_new_zipfile_serialization=False) a pickle stream that opens with this magic number.
+_LEGACY_TORCH_MAGIC = pickle.dumps(torch.serialization.MAGIC_NUMBER, protocol=2)
+
+
+def _is_torch_file(path: Path) -> bool:
+    """Whether ``path`` is laid out as ``torch.save`` writes, whatever it holds."""
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            return any(name.endswith("/data.pkl") for name in archive.namelist())
+    with open(path, "rb") as file:
+        return file.read(len(_LEGACY_TORCH_MAGIC)) == _LEGACY_TORCH_MAGIC
+
+
+def load_checkpoint(
+    path: str | Path, device: torch.device | str, key: str = "resume"
+) -> dict[str, Any]:
     """Reads a checkpoint written by :func:`save_checkpoint`, tensors moved to ``device``.
 
+    The file is read with ``torch.load(..., weights_only=True)``: tensors, numbers, strings
+    and plain containers only, so that loading a file never runs code from it.
+
+    Args:
+        path: the file.
+        device: where its tensors go.
+        key: the option that named ``path``, for the messages (``resume=...``, the key of
+            ``afor_trl.train``).
+
     Raises:
-        ConfigError: ``path`` is not a checkpoint of this format.
+        ConfigError: ``path`` is not a checkpoint of a format this version reads; the message
+            says in one line what it is instead.
     """
+    path = Path(path)
+
+    def refuse(reason: str) -> ConfigError:
+        return ConfigError(f"{key}={str(path)!r} is not a readable checkpoint: {reason}")
+
+    if not _is_torch_file(path):
+        raise refuse("not a torch checkpoint file")
     try:
         state = torch.load(path, map_location=device, weights_only=True)
-    except (RuntimeError, EOFError, ValueError, struct.error, pickle.UnpicklingError) as err:
-        raise ConfigError(f"resume={str(path)!r} is not a readable checkpoint: {err}") from None
-    version = state.get("format_version") if isinstance(state, dict) else None
+    except pickle.UnpicklingError:  # torch's weights_only refusal (its text: how to override)
+        raise refuse(
+            "a torch file that holds objects other than tensors and plain containers, refused: "
+            "a checkpoint must never run code on load"
+        ) from None
+    except (RuntimeError, EOFError, ValueError, KeyError, struct.error) as err:
+        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise refuse(f"a damaged torch file ({first_line})") from None
+    if not isinstance(state, dict):
+        raise refuse(
+            f"a torch file, but not an afor_trl checkpoint: it holds a {type(state).__name__}"
+        )
+    if "format_version" not in state:
+        raise refuse("a torch file, but not an afor_trl checkpoint: no 'format_version' entry")
+    version = state["format_version"]
     if version not in READABLE_FORMAT_VERSIONS:
-        raise ConfigError(
-            f"resume={str(path)!r} is not a checkpoint this version of afor_trl.train reads "
-            f"(format_version {version!r}; one of {READABLE_FORMAT_VERSIONS} expected)"
+        raise refuse(
+            f"an afor_trl checkpoint of format_version {version!r}, which this version does not "
+            f"read (it reads {', '.join(map(str, READABLE_FORMAT_VERSIONS))})"
         )
     return state
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import pytest
 import torch
 
@@ -73,22 +75,71 @@ def test_save_is_atomic(tmp_path, monkeypatch):
     assert load_checkpoint(path, "cpu")["iteration"] == 1
 
 
-def test_load_refuses_files_that_are_not_checkpoints(tmp_path):
+class NotPlainData:
+    """An object a weights-only load must refuse (unpickling it could run its code)."""
+
+
+def refusal(path, key: str | None = None, policy: bool = False) -> str:
+    """The one-line message with which ``path`` is refused."""
+    load = afor_trl.checkpoint.load_policy if policy else load_checkpoint
+    with pytest.raises(ConfigError) as info:
+        load(path, "cpu") if key is None else load(path, "cpu", key=key)
+    message = str(info.value)
+    assert "\n" not in message and "weights_only" not in message
+    return message
+
+
+def test_load_says_in_one_line_what_a_file_is_not(tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("hello world\n")
+    assert (
+        refusal(text)
+        == f"resume={str(text)!r} is not a readable checkpoint: not a torch checkpoint file"
+    )
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="not a readable checkpoint"):
-        load_checkpoint(junk, "cpu")
+    assert refusal(junk).endswith("is not a readable checkpoint: not a torch checkpoint file")
+    pickled = tmp_path / "object.pkl"  # a plain pickle, not torch.save's layout
+    pickled.write_bytes(pickle.dumps(NotPlainData()))
+    assert refusal(pickled).endswith(": not a torch checkpoint file")
+    for legacy in (False, True):  # torch.save's zip layout and its older pickle stream
+        code = tmp_path / f"object_{legacy}.pt"
+        torch.save(NotPlainData(), code, _use_new_zipfile_serialization=not legacy)
+        assert refusal(code).endswith(
+            "is not a readable checkpoint: a torch file that holds objects other than tensors "
+            "and plain containers, refused: a checkpoint must never run code on load"
+        )
     other = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(2)}, other)
-    with pytest.raises(ConfigError, match="format_version None"):
-        load_checkpoint(other, "cpu")
+    assert refusal(other).endswith(
+        "a torch file, but not an afor_trl checkpoint: no 'format_version' entry"
+    )
+    listed = tmp_path / "listed.pt"
+    torch.save([torch.zeros(2)], listed)
+    assert refusal(listed).endswith("not an afor_trl checkpoint: it holds a list")
     newer = tmp_path / "newer.pt"
     torch.save({"format_version": FORMAT_VERSION + 1}, newer)
-    with pytest.raises(ConfigError, match=f"format_version {FORMAT_VERSION + 1}"):
-        load_checkpoint(newer, "cpu")
+    assert f"format_version {FORMAT_VERSION + 1}, which this version does not read" in refusal(
+        newer
+    )
     older = tmp_path / "older.pt"  # format 1: the networks' earlier layout, still read
     torch.save({"format_version": 1, "iteration": 3}, older)
     assert load_checkpoint(older, "cpu")["iteration"] == 3
+
+
+def test_the_message_names_the_key_that_gave_the_file(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"junk")
+    # load_checkpoint reads resume=, load_policy (evaluate, experiments, export) checkpoint=.
+    assert refusal(junk).startswith(f"resume={str(junk)!r} is not")
+    assert refusal(junk, policy=True).startswith(f"checkpoint={str(junk)!r} is not")
+    assert refusal(junk, key="best").startswith(f"best={str(junk)!r} is not")
+    no_policy = tmp_path / "no_policy.pt"
+    save_checkpoint({"format_version": FORMAT_VERSION, "config": {}}, no_policy)
+    assert refusal(no_policy, policy=True).startswith(
+        f"checkpoint={str(no_policy)!r} holds no policy: an afor_trl checkpoint without "
+        "['observation_dim', 'iteration', 'frames', 'actor', 'critic']"
+    )
 
 
 def test_check_compatible_names_every_difference():
