@@ -19,7 +19,7 @@ REPO_PATH = re.compile(
     r"(?<![\w./<-])((?:afor_trl|benchmarks|checkpoints|conf|docs|envs|notebooks|results|tests)"
     r"/[\w./-]*\w)(?![\w<>*])"
 )
-LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")  # a markdown link's target, anchor dropped
+LINK = re.compile(r"\]\(([^)#\s]*)(?:#([^)\s]*))?\)")  # a markdown link: (target, anchor)
 
 
 def test_readme_python_examples_run(tmp_path, monkeypatch):
@@ -48,12 +48,23 @@ def test_the_readme_builds_the_user_corridor_of_the_generalisation_test(tmp_path
     assert torch.equal(namespace["mine"].walls, user_corridor().walls)
 
 
-def test_the_guide_names_only_files_that_exist():
+def _anchors(page: Path) -> set[str]:
+    """GitHub's anchors of a page's headings: lower case, punctuation dropped, spaces to '-'."""
+    headings = re.findall(r"^#+ (.+)$", page.read_text(), re.M)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in headings}
+
+
+def test_the_guide_names_only_files_and_sections_that_exist():
     missing = []
     for page in GUIDE:
         text = page.read_text()
         missing += [f"{page.name}: {p}" for p in REPO_PATH.findall(text) if not (ROOT / p).exists()]
-        for target in LINK.findall(text):
-            if "://" not in target and not (page.parent / target).exists():
+        for target, anchor in LINK.findall(text):
+            if "://" in target:
+                continue
+            linked = page.parent / target if target else page
+            if not linked.exists():
                 missing.append(f"{page.name}: ({target})")
+            elif anchor and linked.suffix == ".md" and anchor not in _anchors(linked):
+                missing.append(f"{page.name}: ({target}#{anchor})")
     assert not missing, missing
