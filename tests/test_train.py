@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import math
 import os
 import signal
@@ -16,6 +17,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+import afor_trl.ppo
 import afor_trl.train
 from afor_trl.config import ConfigError, Schedule, TrainConfig, compose_config, validate
 from afor_trl.env import CorridorFormationEnv
@@ -38,6 +40,17 @@ REPO = Path(__file__).resolve().parent.parent
 # are tested in test_generalisation.py).
 SMOKE = ["train=smoke", "env.max_steps=50", "corridor=narrowing", "n_robots=5"]
 SMALL_MODEL = ["model.encoder_cells=[32,32,32]", "model.latent_dim=32", "model.head_cells=32"]
+
+
+@functools.cache
+def default_train_config() -> TrainConfig:
+    """``conf/train/default.yaml``'s settings, the one place their defaults live."""
+    return validate(compose_config([])).train
+
+
+def train_config(**changes: object) -> TrainConfig:
+    """The default PPO settings with ``changes``."""
+    return dataclasses.replace(default_train_config(), **changes)
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, str]]:
@@ -203,7 +216,7 @@ def tiny_setup(shared_trunk: bool, max_steps: int, tc: TrainConfig):
 def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
     gamma = 0.5
     env, actor, critic, loss_module = tiny_setup(
-        shared_trunk, 3, TrainConfig(gamma=gamma, lmbda=0.9)
+        shared_trunk, 3, train_config(gamma=gamma, lmbda=0.9)
     )
     assert loss_module.value_estimator.value_network is critic  # the full critic, trunk included
     with torch.no_grad():
@@ -225,7 +238,7 @@ def test_gae_bootstraps_on_truncation_and_not_on_termination(shared_trunk):
 
 @pytest.mark.parametrize("shared_trunk", [False, True])
 def test_the_minibatch_entries_give_the_losses_of_the_whole_batch(shared_trunk):
-    env, actor, _, loss_module = tiny_setup(shared_trunk, 4, TrainConfig())
+    env, actor, _, loss_module = tiny_setup(shared_trunk, 4, train_config())
     with torch.no_grad():
         data = env.rollout(4, actor)
     add_advantages(data, loss_module, 3)
@@ -255,17 +268,17 @@ def test_loss_module_gives_the_functional_losses_gradients_and_parameter_order(
     """make_loss_module runs the networks' own parameters (functional=False): the same as
     TorchRL's functional default, down to the parameter order that optimiser states follow."""
 
-    class FunctionalClipPPOLoss(afor_trl.train.ClipPPOLoss):
+    class FunctionalClipPPOLoss(afor_trl.ppo.ClipPPOLoss):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **{**kwargs, "functional": True})
 
-    tc = TrainConfig(separate_losses=separate_losses)
+    tc = train_config(separate_losses=separate_losses)
     env, actor, critic, loss_module = tiny_setup(shared_trunk, 4, tc)
     with torch.no_grad():
         data = env.rollout(4, actor)
     add_advantages(data, loss_module, 3)
     # The same loss, built by make_loss_module itself in TorchRL's functional mode.
-    monkeypatch.setattr(afor_trl.train, "ClipPPOLoss", FunctionalClipPPOLoss)
+    monkeypatch.setattr(afor_trl.ppo, "ClipPPOLoss", FunctionalClipPPOLoss)
     functional = make_loss_module(actor, critic, tc)
     assert not loss_module.functional and functional.functional
     params = list(loss_module.parameters())
@@ -287,7 +300,7 @@ def test_separate_losses_keep_the_value_loss_off_the_shared_trunk():
     """With a shared trunk the loss critic is the value head on the actor's embedding, which
     separate_losses detaches: the value loss trains the head only (functional=False leaves
     shared parameters undetached, so this rests on the single-pass networks)."""
-    env, actor, critic, loss_module = tiny_setup(True, 4, TrainConfig(separate_losses=True))
+    env, actor, critic, loss_module = tiny_setup(True, 4, train_config(separate_losses=True))
     with torch.no_grad():
         data = env.rollout(4, actor)
     add_advantages(data, loss_module, 3)
@@ -298,7 +311,7 @@ def test_separate_losses_keep_the_value_loss_off_the_shared_trunk():
     assert all(g is None or not g.any() for g in value_grads[: len(trunk)])
     assert all(g is not None and g.any() for g in value_grads[len(trunk) :])
     # Without separate_losses the value loss reaches the trunk.
-    joint = make_loss_module(actor, critic, TrainConfig())
+    joint = make_loss_module(actor, critic, train_config())
     grads = torch.autograd.grad(joint(data.reshape(-1).clone())["loss_critic"], trunk)
     assert all(g.any() for g in grads)
 
@@ -431,7 +444,7 @@ def test_a_run_directory_with_a_checkpoint_is_never_overwritten(smoke_run, tmp_p
 
 
 def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
-    real, calls = afor_trl.train.optimizer_step, []
+    real, calls = afor_trl.ppo.optimizer_step, []
 
     def poisoned(loss_td, *args):
         calls.append(1)
@@ -439,7 +452,7 @@ def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_
             loss_td.set("loss_objective", loss_td["loss_objective"] * float("nan"))
         return real(loss_td, *args)
 
-    monkeypatch.setattr(afor_trl.train, "optimizer_step", poisoned)
+    monkeypatch.setattr(afor_trl.ppo, "optimizer_step", poisoned)
     with pytest.raises(
         afor_trl.train.TrainingDiverged, match="iteration 2: the gradient norm is nan"
     ) as info:
@@ -494,7 +507,7 @@ def test_loss_module_takes_networks_that_are_not_afor_ones():
             out_keys=[("agents", "state_value")],
         )
     )
-    loss_module = make_loss_module(actor, critic, TrainConfig())
+    loss_module = make_loss_module(actor, critic, train_config())
     assert loss_module.critic_network is critic  # no single-pass split
     with torch.no_grad():
         data = env.rollout(5, actor)

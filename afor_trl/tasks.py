@@ -1,0 +1,152 @@
+"""The training tasks of a run: one formation at one team size each, with its training env,
+collector, replay buffer and success tracker, and its validation env.
+
+A run over several formations or team sizes trains one policy on all its tasks at once: each
+batch holds an equal share of every task's frames (``train.frames_per_batch`` team-steps in
+all, ``train.num_envs`` sub-envs in all), each PPO step averages the tasks' minibatch losses
+(:func:`afor_trl.ppo.ppo_update`), and each validation averages the tasks' metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+
+from afor_trl.config import Config, TrainConfig
+from afor_trl.env import CorridorFormationEnv
+from afor_trl.evaluation import formation_template, make_env, split_seed
+from afor_trl.metrics import SuccessTracker, evaluate
+
+__all__ = [
+    "Task",
+    "add_collectors",
+    "make_tasks",
+    "set_difficulty",
+    "task_objects",
+    "validate_policy",
+]
+
+
+@dataclass
+class Task:
+    """One formation at one team size of a run: its training env, and its validation env with
+    the seed of its episodes and the template distances the formation error compares with.
+    :func:`add_collectors` adds the collector, replay buffer and success tracker, which need
+    the policy."""
+
+    formation: str
+    n_robots: int
+    env: CorridorFormationEnv
+    eval_env: CorridorFormationEnv
+    eval_seed: int
+    desired: torch.Tensor  # [n, n] template distances, for the formation error
+    collector: Collector | None = None
+    replay_buffer: ReplayBuffer | None = None
+    tracker: SuccessTracker | None = None
+
+    @property
+    def name(self) -> str:
+        return f"{self.formation}_n{self.n_robots}"
+
+
+def make_tasks(config: Config) -> list[Task]:
+    """The run's tasks (``config.tasks``, formation × team size) with their envs, the sub-envs
+    shared equally: training sub-envs seeded from the ``train`` split, validation episodes
+    from the ``validation`` split, task ``k`` at :func:`~afor_trl.evaluation.split_seed`'s
+    ``k``-th stride (a single task's are the run's ``seed`` and ``seed + 1_000_003``)."""
+    tc, tasks = config.train, []
+    share, executed = len(config.tasks), config.executed()
+    for k, (formation, n) in enumerate(config.tasks):
+        eval_seed = split_seed("validation", config.seed, k)
+        offsets = formation_template(config, formation, n).to(config.device)
+        tasks.append(
+            Task(
+                formation=formation,
+                n_robots=n,
+                env=make_env(
+                    config,
+                    tc.num_envs // share,
+                    split_seed("train", config.seed, k),
+                    formation=formation,
+                    n_robots=n,
+                ),
+                eval_env=make_env(
+                    executed,
+                    math.ceil(tc.eval_episodes / share),
+                    eval_seed,
+                    formation=formation,
+                    n_robots=n,
+                ),
+                eval_seed=eval_seed,
+                desired=torch.cdist(offsets, offsets),
+            )
+        )
+    return tasks
+
+
+def add_collectors(
+    tasks: list[Task], actor: nn.Module, tc: TrainConfig, frames: int, device: torch.device
+) -> None:
+    """Gives each task its collector of ``tc.frames_per_batch / len(tasks)`` team-steps per
+    batch, up to its share of ``tc.iterations`` batches (``frames``: those a resumed run has
+    already collected), its replay buffer, which draws the task's share of every minibatch
+    without replacement, and its success tracker."""
+    share = len(tasks)
+    task_frames = tc.frames_per_batch // share
+    minibatches = tc.frames_per_batch // tc.minibatch_size
+    for task in tasks:
+        task.collector = Collector(
+            task.env,
+            actor,
+            frames_per_batch=task_frames,
+            total_frames=(tc.iterations * tc.frames_per_batch - frames) // share,
+            device=device,
+            storing_device=device,
+            # Trajectory ids are unused (GAE reads the done flags) and need no checkpointing.
+            track_traj_ids=False,
+            # The policy is not recurrent: the env stays as built (no InitTracker appended).
+            auto_register_policy_transforms=False,
+        )
+        if tc.stagger_episodes:  # after the collector's reset; a resumed run restores its own
+            task.env.sim.stagger_episodes()
+        task.replay_buffer = ReplayBuffer(
+            storage=LazyTensorStorage(task_frames, device=device),
+            sampler=SamplerWithoutReplacement(drop_last=task_frames % minibatches != 0),
+            batch_size=task_frames // minibatches,
+        )
+        task.tracker = SuccessTracker(task.env.batch_size[0], task.n_robots, device)
+
+
+def task_objects(tasks: list[Task]) -> dict[str, list[Any]]:
+    """The per-task objects a checkpoint captures and restores, as the keyword arguments of
+    :func:`~afor_trl.checkpoint.capture_training_state` (one list entry per task)."""
+    return {
+        "env": [t.env for t in tasks],
+        "collector": [t.collector for t in tasks],
+        "replay_buffer": [t.replay_buffer for t in tasks],
+        "tracker": [t.tracker for t in tasks],
+    }
+
+
+def set_difficulty(tasks: list[Task], difficulty: float) -> None:
+    """Sets the difficulty of every task's training corridors (``random``), for the corridors
+    drawn at their next resets."""
+    for task in tasks:
+        task.env.sim.corridor_params.difficulty = difficulty
+
+
+def validate_policy(tasks: list[Task], actor: nn.Module, max_steps: int) -> dict[str, float]:
+    """The validation metrics of ``actor`` on every task's episodes: each metric's mean over the
+    tasks, and with several tasks ``sr/<task>`` for each."""
+    per_task = [evaluate(t.eval_env, actor, max_steps, t.desired, t.eval_seed) for t in tasks]
+    metrics = {k: sum(m[k] for m in per_task) / len(per_task) for k in per_task[0]}
+    if len(tasks) > 1:
+        metrics.update({f"sr/{t.name}": m["sr"] for t, m in zip(tasks, per_task, strict=True)})
+    return metrics
