@@ -1,6 +1,6 @@
 """AFOR policy and value modules for any TorchRL multi-agent environment.
 
-The AFOR hierarchy (paper §III-B, SPEC §5), per robot ``i`` of a team of ``n``:
+The AFOR hierarchy (paper §III-B, docs/definitions.md §5), per robot ``i`` of a team of ``n``:
 
 - upper level: ``z_i = MLP(s_i)`` (four linear layers, each followed by ReLU), then one round of
   message passing over the radius graph of the robot positions,
@@ -15,6 +15,58 @@ whose entries are shaped ``[*batch, n_agents, F]``. The modules are vmap-safe (T
 the critic under :func:`torch.vmap`): no data-dependent Python branches, no ``.item()``, no
 in-place writes to inputs. Nothing depends on the team size, so a policy trained with ``n``
 robots runs on any other ``n``.
+
+The actor is a :class:`~torchrl.modules.ProbabilisticActor`: :class:`AFORTrunk` → ``φ`` →
+:class:`~tensordict.nn.NormalParamExtractor` → :class:`~torchrl.modules.TanhNormal` with the
+bounds of the action spec. The tanh squashing keeps every sample inside the bounds with the exact
+log-probability (its Jacobian is accounted for), where clipping a Normal would bias the PPO ratio
+at the bounds; it is also what TorchRL's multi-agent MAPPO uses. ``TanhNormal`` has no
+closed-form entropy, so :class:`~torchrl.objectives.ClipPPOLoss` estimates it by sampling.
+``return_log_prob=True`` writes the log-probability that PPO needs next to the action. The critic
+runs a trunk and a value head (two linear layers, ReLU between) and writes one value per robot,
+``(*group, "state_value")`` shaped ``[*batch, n, 1]``.
+
+With separate trunks (the default) each network is one module: the actor's first module is a
+:class:`~tensordict.nn.TensorDictModule` of an :class:`AFORNetwork` (trunk, then ``φ``), and the
+critic a :class:`~torchrl.modules.ValueOperator` of another (trunk, then the value head). With
+``shared_trunk=True`` each is a :class:`~tensordict.nn.TensorDictSequential` of one trunk
+:class:`~tensordict.nn.TensorDictModule`, which writes the embedding, and a head that reads it.
+Actor and critic then hold the *same* trunk module (as :class:`~torchrl.modules.ActorValueOperator`
+does): its parameters exist once, ``ClipPPOLoss(actor, critic)`` lists them once in
+``loss.parameters()`` and, by default, trains them on the policy and the value loss together (the
+paper's "one PPO loss"); ``ClipPPOLoss(..., separate_losses=True)`` trains them on the policy loss
+only. Given this pair, the loss still runs the trunk twice per minibatch (once in each network);
+:func:`single_pass_loss_networks` gives the pair that runs it once.
+
+Values, rewards and dones are per robot, so GAE and the loss need the group's keys, as in
+TorchRL's multi-agent MAPPO (expand the root done flags to ``[*batch, n, 1]`` first)::
+
+    loss.set_keys(reward=("agents", "reward"), value=("agents", "state_value"),
+                  done=("agents", "done"), terminated=("agents", "terminated"))
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl.data import Bounded, Composite, Unbounded
+    >>> specs = Composite(
+    ...     agents=Composite(
+    ...         observation=Unbounded((3, 6)),
+    ...         action=Bounded(-1.0, 1.0, (3, 2)),
+    ...         shape=(3,),
+    ...     )
+    ... )
+    >>> actor, critic = make_afor_actor_critic(
+    ...     specs, comm_radius=1.0, position_slice=slice(0, 2), shared_trunk=True
+    ... )
+    >>> td = TensorDict({"agents": {"observation": torch.randn(4, 3, 6)}}, batch_size=[4])
+    >>> td = critic(actor(td))
+    >>> td["agents", "action"].shape, td["agents", "state_value"].shape
+    (torch.Size([4, 3, 2]), torch.Size([4, 3, 1]))
+    >>> bool(td["agents", "action"].abs().max() <= 1.0)
+    True
+
+    With an env, ``make_afor_actor_critic(env, comm_radius=1.0)`` reads the same entries
+    from ``env.full_observation_spec_unbatched`` and ``env.full_action_spec_unbatched``.
 """
 
 from __future__ import annotations
@@ -29,6 +81,14 @@ from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
+# The message-passing layer has a module of its own; its public names are importable from here.
+from afor_trl.message_passing import (
+    AGGREGATIONS,
+    DEFAULT_MESSAGE_CELLS,
+    AFORMessagePassing,
+    radius_graph,
+)
+
 __all__ = [
     "AGGREGATIONS",
     "AFORMessagePassing",
@@ -41,210 +101,17 @@ __all__ = [
     "single_pass_loss_networks",
 ]
 
-AGGREGATIONS = ("afor", "afor_split", "afor_mean", "dgnn")
-"""``"afor"``: the paper's eq. (1) as written, ``W z_i + Σ_j W (z_j − z_i)``;
-``"afor_split"``: separate self and neighbour weights, ``W_s z_i + W_n Σ_j (z_j − z_i)``;
-``"afor_mean"``: the same with the mean over neighbours, ``W_s z_i + W_n mean_j (z_j − z_i)``
-(a robot's own weight no longer depends on its degree, nor the scale on the team size);
-``"dgnn"``: ``W z_i + Σ_j MLP(z_j − z_i)`` (Blumenkamp et al., ICRA 2022)."""
-SPLIT_AGGREGATIONS = ("afor_split", "afor_mean")
-
 # The paper gives no layer widths (they are in its unpublished supplement).
 DEFAULT_ENCODER_CELLS = (128, 128, 128)
 DEFAULT_LATENT_DIM = 128
 DEFAULT_HEAD_CELLS = 128
-DEFAULT_MESSAGE_CELLS = 128
 POSITION_DIM = 2
-
-
-def _check_comm_radius(comm_radius: float) -> float:
-    comm_radius = float(comm_radius)
-    # `not >` also refuses NaN.
-    if not comm_radius > 0:
-        raise ValueError(f"comm_radius must be > 0 (inf: fully connected), got {comm_radius}")
-    return comm_radius
-
-
-def radius_graph(positions: Tensor, comm_radius: float) -> Tensor:
-    """Dense adjacency of the radius graph, without self-loops.
-
-    Args:
-        positions: ``[*batch, n, d]`` robot positions.
-        comm_radius: communication radius; ``float("inf")`` connects every pair.
-
-    Returns:
-        ``[*batch, n, n]`` bool, ``adjacency[..., i, j]`` is ``True`` iff
-        ``‖p_i − p_j‖ ≤ comm_radius`` and ``j ≠ i``.
-    """
-    comm_radius = _check_comm_radius(comm_radius)
-    # Squared distances, per coordinate on [*batch, n, n] (no [*batch, n, n, 2] of offsets to
-    # reduce over its last dim: half the time), and no sqrt, whose gradient is NaN at 0.
-    squared = 0
-    for coordinate in positions.unbind(-1):
-        offsets = coordinate.unsqueeze(-2) - coordinate.unsqueeze(-1)
-        squared = offsets * offsets + squared
-    within = squared <= comm_radius**2
-    n = positions.shape[-2]
-    not_self = ~torch.eye(n, dtype=torch.bool, device=positions.device)
-    return within & not_self
 
 
 def deterministic_action(loc: Tensor, low: Tensor, high: Tensor) -> Tensor:
     """The deterministic action of the actors' TanhNormal (TorchRL's ``deterministic_sample``
     under ``ExplorationType.DETERMINISTIC``): ``low + (high − low)·(tanh(loc) + 1)/2``."""
     return low + (high - low) * (torch.tanh(loc) + 1) / 2
-
-
-def _with_diagonal(matrix: Tensor, diagonal: Tensor) -> Tensor:
-    """``matrix`` ``[..., n, n]`` with its diagonal replaced by ``diagonal`` ``[..., n]``,
-    without in-place writes (``torch.export`` and the ONNX exporter need functional graphs)."""
-    n = matrix.shape[-1]
-    eye = torch.eye(n, dtype=torch.bool, device=matrix.device)
-    return torch.where(eye, diagonal.unsqueeze(-1), matrix)
-
-
-class AFORMessagePassing(nn.Module):
-    """One round of message passing over the radius graph of the robot positions.
-
-    ``aggregation="afor"`` (paper eq. 1)::
-
-        h_i = W z_i + Σ_{j∈N(i)} W (z_j − z_i) = W ((I + A − diag(deg)) z)_i
-
-    computed with one product by that ``[n, n]`` matrix (``A`` the adjacency), without an
-    ``[n, n, F]`` tensor of differences. ``aggregation="dgnn"`` (Blumenkamp et al. 2022)::
-
-        h_i = W z_i + Σ_{j∈N(i)} MLP(z_j − z_i)
-
-    which needs the ``[*batch, n, n, hidden]`` pairwise hidden layer, masked by ``A``. ``W`` is a
-    bias-free linear map (the paper's "learnable weight matrix"); the message MLP has two linear
-    layers with a ReLU between them.
-
-    Read literally, eq. (1) is ``W ((1 − deg_i) z_i + Σ_j z_j)``: a robot's own state weighs
-    ``1 − deg_i`` (0 with one neighbour, −3 in a connected five, −7 in a connected nine, and
-    it changes as the radius graph does). ``aggregation="afor_split"`` gives self and
-    neighbour terms weights of their own, ``h_i = W_s z_i + W_n Σ_j (z_j − z_i)``, and
-    ``"afor_mean"`` averages the neighbour term, ``h_i = W_s z_i + W_n mean_j (z_j − z_i)``,
-    whose scale is the same for any team size (``results/generalisation.md`` compares them).
-
-    With ``normalize_by_degree=True`` the neighbour sum is divided by ``max(deg_i, 1)``, so the
-    scale of ``h_i`` does not grow with the number of neighbours. The default (``False``) is the
-    paper's plain sum.
-
-    Args:
-        in_features: size ``F`` of ``z_i``.
-        out_features: size of ``h_i``; defaults to ``in_features``.
-        comm_radius: radius of the graph, in position units; ``float("inf")`` connects all.
-        aggregation: one of :data:`AGGREGATIONS`.
-        normalize_by_degree: average instead of sum over neighbours.
-        message_cells: hidden width of the DGNN message MLP (unused by ``"afor"``).
-        device: where the parameters live.
-
-    Shapes:
-        ``forward(z [*batch, n, F], positions [*batch, n, d]) -> h [*batch, n, out_features]``.
-    """
-
-    def __init__(
-        self,
-        in_features: int,
-        out_features: int | None = None,
-        *,
-        comm_radius: float,
-        aggregation: str = "afor",
-        normalize_by_degree: bool = False,
-        message_cells: int = DEFAULT_MESSAGE_CELLS,
-        device: torch.device | str | None = None,
-    ) -> None:
-        super().__init__()
-        if aggregation not in AGGREGATIONS:
-            raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {aggregation!r}")
-        out_features = in_features if out_features is None else out_features
-        self.comm_radius = _check_comm_radius(comm_radius)
-        self.aggregation = aggregation
-        self.normalize_by_degree = normalize_by_degree
-        # The split forms apply [W_s W_n] to [z_i, m_i] (m_i the neighbour term): one product.
-        split = aggregation in SPLIT_AGGREGATIONS
-        self.weight = nn.Linear(
-            2 * in_features if split else in_features, out_features, bias=False, device=device
-        )
-        self.message = (
-            MLP(
-                in_features=in_features,
-                out_features=out_features,
-                depth=1,
-                num_cells=message_cells,
-                activation_class=nn.ReLU,
-                device=device,
-            )
-            if aggregation == "dgnn"
-            else None
-        )
-
-    def forward(self, z: Tensor, positions: Tensor) -> Tensor:
-        adjacency = radius_graph(positions, self.comm_radius).to(z.dtype)
-        degree = adjacency.sum(-1, keepdim=True)
-        if self.aggregation in SPLIT_AGGREGATIONS:
-            # m_i = s_i Σ_j A_ij (z_j − z_i) = (N z)_i, N = s (A − diag(deg)), s = 1 for the sum
-            # and 1 / max(deg, 1) for the mean (an isolated robot's m_i is 0).
-            mixing = adjacency
-            diagonal = degree.squeeze(-1)
-            if self.aggregation == "afor_mean" or self.normalize_by_degree:
-                scale = degree.clamp_min(1.0)
-                mixing, diagonal = adjacency / scale, diagonal / scale.squeeze(-1)
-            # Functional (no in-place copy), so that torch.export and ONNX take it.
-            mixing = _with_diagonal(mixing, -diagonal)
-            return self.weight(torch.cat([z, mixing @ z], dim=-1))
-        if self.message is None:
-            # z_i + s_i Σ_j A_ij (z_j − z_i) = (M z)_i with M = I + s (A − diag(deg)), s the
-            # degree normalisation (1 for the plain sum): one [n, n] × [n, F] product, where the
-            # term-by-term form makes four [n, F]-sized passes forward and more backward.
-            # M's diagonal is 1 − s_i deg_i, its other entries s_i A_ij.
-            mixing, diagonal = adjacency, degree.squeeze(-1)
-            if self.normalize_by_degree:
-                # Dividing by max(deg, 1) leaves isolated robots (deg = 0) at h_i = W z_i.
-                scale = degree.clamp_min(1.0)
-                mixing, diagonal = adjacency / scale, diagonal / scale.squeeze(-1)
-            # Functional (no in-place copy), so that torch.export and ONNX take it.
-            mixing = _with_diagonal(mixing, 1.0 - diagonal)
-            return self.weight(mixing @ z)
-        return self.aggregate(z, z, adjacency)  # DGNN (its factorised message MLP)
-
-    def aggregate(self, z: Tensor, received: Tensor, adjacency: Tensor) -> Tensor:
-        """``h_i`` from robot ``i``'s own ``z_i`` and the embeddings it *received*:
-        ``received[..., j, :]`` is what robot ``j`` sent (possibly some steps ago) and
-        ``adjacency[..., i, j]`` whether ``i`` got it. ``aggregate(z, z, radius_graph(p, R))``
-        equals ``forward(z, p)``; decentralised execution (:mod:`afor_trl.decentralised`)
-        passes delayed embeddings and a graph with dropped messages. Shapes: ``z`` and
-        ``received`` ``[*batch, n, F]``, ``adjacency`` ``[*batch, n, n]``."""
-        adjacency = adjacency.to(z.dtype)
-        degree = adjacency.sum(-1, keepdim=True)
-        if self.message is not None:
-            # DGNN: Σ_j A_ij MLP(z'_j − z_i) with MLP = L2 ∘ ReLU ∘ L1. L1 is affine, so its
-            # pairwise input is W1 z'_j − W1 z_i + b1 (one product per robot, not per pair), and
-            # L2 is affine, so it moves out of the sum: W2 Σ_j A_ij ReLU(·) + deg_i b2. Only the
-            # ReLU and the masked sum see the [..., n, n, hidden] pairs (1.83× faster,
-            # benchmarks/message_passing.py).
-            first, second = self.message[0], self.message[-1]
-            u_self = nn.functional.linear(z, first.weight)
-            u_sent = u_self if received is z else nn.functional.linear(received, first.weight)
-            hidden = (u_sent.unsqueeze(-3) - u_self.unsqueeze(-2) + first.bias).relu()
-            pooled = (adjacency.unsqueeze(-2) @ hidden).squeeze(-2)
-            messages = nn.functional.linear(pooled, second.weight) + degree * second.bias
-            if self.normalize_by_degree:
-                messages = messages / degree.clamp_min(1.0)
-            return self.weight(z) + messages
-        # Σ_j A_ij (z'_j − z_i) = (A z')_i − deg_i z_i, scaled by 1 / max(deg, 1) for the mean.
-        neighbours = adjacency @ received - degree * z
-        if self.aggregation == "afor_mean" or self.normalize_by_degree:
-            neighbours = neighbours / degree.clamp_min(1.0)
-        if self.aggregation in SPLIT_AGGREGATIONS:
-            return self.weight(torch.cat([z, neighbours], dim=-1))
-        return self.weight(z + neighbours)
-
-    def extra_repr(self) -> str:
-        return (
-            f"comm_radius={self.comm_radius}, aggregation={self.aggregation!r}, "
-            f"normalize_by_degree={self.normalize_by_degree}"
-        )
 
 
 class AFORTrunk(nn.Module):
@@ -398,38 +265,8 @@ def make_afor_actor_critic(
     critic_head_cells: int | None = None,
     device: torch.device | str | None = None,
 ) -> tuple[ProbabilisticActor, TensorDictSequential]:
-    """Build the AFOR actor and critic for a TorchRL multi-agent env from its specs.
-
-    The actor is a :class:`~torchrl.modules.ProbabilisticActor`: :class:`AFORTrunk` →
-    ``φ`` (two linear layers, ReLU between) → :class:`~tensordict.nn.NormalParamExtractor` →
-    :class:`~torchrl.modules.TanhNormal` with the bounds of the action spec. The tanh squashing
-    keeps every sample inside the bounds with the exact log-probability (its Jacobian is
-    accounted for), where clipping a Normal would bias the PPO ratio at the bounds; it is also
-    what TorchRL's multi-agent MAPPO uses. ``TanhNormal`` has no closed-form entropy, so
-    :class:`~torchrl.objectives.ClipPPOLoss` estimates it by sampling. ``return_log_prob=True``
-    writes the log-probability that PPO needs next to the action.
-
-    The critic runs a trunk and a value head (two linear layers, ReLU between) and writes one
-    value per robot, ``(*group, "state_value")`` shaped ``[*batch, n, 1]``.
-
-    With separate trunks (the default) each network is one module: the actor's first module is
-    a :class:`~tensordict.nn.TensorDictModule` of an :class:`AFORNetwork` (trunk, then ``φ``),
-    and the critic a :class:`~torchrl.modules.ValueOperator` of another (trunk, then the value
-    head). With ``shared_trunk=True`` each is a :class:`~tensordict.nn.TensorDictSequential`
-    of one trunk :class:`~tensordict.nn.TensorDictModule`, which writes the embedding, and a
-    head that reads it. Actor and critic then hold the *same* trunk module (as
-    :class:`~torchrl.modules.ActorValueOperator` does): its parameters exist once,
-    ``ClipPPOLoss(actor, critic)`` lists them once in ``loss.parameters()`` and, by default,
-    trains them on the policy and the value loss together (the paper's "one PPO loss");
-    ``ClipPPOLoss(..., separate_losses=True)`` trains them on the policy loss only. Given this
-    pair, the loss still runs the trunk twice per minibatch (once in each network);
-    :func:`single_pass_loss_networks` gives the pair that runs it once.
-
-    Values, rewards and dones are per robot, so GAE and the loss need the group's keys, as in
-    TorchRL's multi-agent MAPPO (expand the root done flags to ``[*batch, n, 1]`` first)::
-
-        loss.set_keys(reward=("agents", "reward"), value=("agents", "state_value"),
-                      done=("agents", "done"), terminated=("agents", "terminated"))
+    """Build the AFOR actor and critic for a TorchRL multi-agent env from its specs (the
+    module docstring describes both, with separate or shared trunks, and has an example).
 
     Args:
         env_or_specs: a multi-agent :class:`~torchrl.envs.EnvBase` (its unbatched full
@@ -449,18 +286,15 @@ def make_afor_actor_critic(
         encoder_cells, latent_dim: see :class:`AFORTrunk`.
         head_cells: hidden width of the policy and value heads.
         critic_encoder_cells, critic_latent_dim, critic_head_cells: the critic's own widths
-            (``None``: the actor's). A narrower critic makes an update cheaper, since the
-            critic runs a whole trunk of its own on every robot. With ``shared_trunk=True``
-            the trunk widths are the actor's, and only ``critic_head_cells`` may differ.
+            (``None``: the actor's; a narrower critic makes updates cheaper). With
+            ``shared_trunk=True`` only ``critic_head_cells`` may differ.
         device: where the parameters live; defaults to the env's / specs' device.
 
     Returns:
-        ``(actor, critic)``. The actor reads ``observation_key`` (and ``position_key``) and
-        writes ``(*group, "loc")`` and ``(*group, "scale")`` ``[*batch, n, A]`` (pre-tanh),
-        ``action_key`` ``[*batch, n, A]`` and its log-probability ``[*batch, n]`` (key in
-        ``actor.log_prob_keys``; ``("agents", "action_log_prob")`` for the default action key);
-        the critic writes ``(*group, "state_value")`` ``[*batch, n, 1]``. The embedding
-        ``h`` is passed inside each module and not written out.
+        ``(actor, critic)``. The actor writes ``(*group, "loc" | "scale")`` (pre-tanh) and
+        ``action_key`` ``[*batch, n, A]``, and its log-probability ``[*batch, n]`` (key in
+        ``actor.log_prob_keys``); the critic ``(*group, "state_value")`` ``[*batch, n, 1]``.
+        The embedding ``h`` stays inside the modules.
 
     Raises:
         ValueError: a key missing from the specs, a spec not shaped ``[..., n_agents, F]``,
@@ -468,31 +302,53 @@ def make_afor_actor_critic(
             non-positive ``comm_radius`` or width, an unknown ``aggregation``, or critic trunk
             widths with ``shared_trunk=True``.
         TypeError: ``env_or_specs`` is neither an env nor a Composite.
-
-    Example:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from torchrl.data import Bounded, Composite, Unbounded
-        >>> specs = Composite(
-        ...     agents=Composite(
-        ...         observation=Unbounded((3, 6)),
-        ...         action=Bounded(-1.0, 1.0, (3, 2)),
-        ...         shape=(3,),
-        ...     )
-        ... )
-        >>> actor, critic = make_afor_actor_critic(
-        ...     specs, comm_radius=1.0, position_slice=slice(0, 2), shared_trunk=True
-        ... )
-        >>> td = TensorDict({"agents": {"observation": torch.randn(4, 3, 6)}}, batch_size=[4])
-        >>> td = critic(actor(td))
-        >>> td["agents", "action"].shape, td["agents", "state_value"].shape
-        (torch.Size([4, 3, 2]), torch.Size([4, 3, 1]))
-        >>> bool(td["agents", "action"].abs().max() <= 1.0)
-        True
-
-        With an env, ``make_afor_actor_critic(env, comm_radius=1.0)`` reads the same entries
-        from ``env.full_observation_spec_unbatched`` and ``env.full_action_spec_unbatched``.
     """
+    specs, action_key, device = _specs_of(env_or_specs, action_key, device)
+    critic_widths = (critic_encoder_cells, critic_latent_dim, critic_head_cells)
+    critic_encoder_cells, critic_latent_dim, critic_head_cells = _critic_widths(
+        shared_trunk, (encoder_cells, latent_dim, head_cells), critic_widths
+    )
+    observation_dim, action_spec, trunk_in_keys = _trunk_inputs(
+        specs, observation_key, position_key, position_slice, action_key
+    )
+
+    def make_trunk(encoder_cells: Sequence[int], latent_dim: int) -> AFORTrunk:
+        return AFORTrunk(
+            observation_dim,
+            comm_radius=comm_radius,
+            position_slice=position_slice,
+            encoder_cells=encoder_cells,
+            latent_dim=latent_dim,
+            aggregation=aggregation,
+            normalize_by_degree=normalize_by_degree,
+            message_cells=message_cells,
+            device=device,
+        )
+
+    # Built in this order (actor trunk, critic trunk, policy head, value head) whatever
+    # shared_trunk is: the order fixes which random draws initialise each, so that a seed
+    # gives the initial parameters the shipped policies were trained from.
+    actor_trunk = make_trunk(encoder_cells, latent_dim)
+    critic_trunk = (
+        actor_trunk if shared_trunk else make_trunk(critic_encoder_cells, critic_latent_dim)
+    )
+    policy_head = _policy_head(latent_dim, head_cells, action_spec.shape[-1], device)
+    value_head = _head_mlp(critic_latent_dim, critic_head_cells, 1, device)
+
+    networks = _shared_trunk_networks if shared_trunk else _separate_networks
+    policy, critic = networks(
+        (actor_trunk, policy_head), (critic_trunk, value_head), trunk_in_keys, observation_key
+    )
+    return _probabilistic_actor(policy, observation_key, action_key, action_spec, device), critic
+
+
+def _specs_of(
+    env_or_specs: EnvBase | Composite,
+    action_key: NestedKey | None,
+    device: torch.device | str | None,
+) -> tuple[Composite, NestedKey, torch.device | str | None]:
+    """The unbatched specs of an env or a Composite, with the action key and device that
+    ``None`` stands for."""
     if isinstance(env_or_specs, EnvBase):
         specs = env_or_specs.full_observation_spec_unbatched.clone()
         specs.update(env_or_specs.full_action_spec_unbatched)
@@ -506,7 +362,18 @@ def make_afor_actor_critic(
         raise TypeError(
             f"env_or_specs must be an EnvBase or a Composite, got {type(env_or_specs).__name__}"
         )
+    return specs, action_key, device
 
+
+def _critic_widths(
+    shared_trunk: bool,
+    actor: tuple[Sequence[int], int, int],
+    critic: tuple[Sequence[int] | None, int | None, int | None],
+) -> tuple[Sequence[int], int, int]:
+    """The critic's ``(encoder_cells, latent_dim, head_cells)``, each ``None`` the actor's
+    (``actor``: the same three), once every width of both is checked."""
+    encoder_cells, latent_dim, head_cells = actor
+    critic_encoder_cells, critic_latent_dim, critic_head_cells = critic
     if shared_trunk and (critic_encoder_cells is not None or critic_latent_dim is not None):
         raise ValueError(
             "shared_trunk=True: actor and critic have one trunk, so critic_encoder_cells and "
@@ -526,7 +393,18 @@ def make_afor_actor_critic(
     for name, cells in widths.items():
         if not len(cells) or min(cells) < 1:
             raise ValueError(f"{name} must be positive widths, got {cells}")
+    return critic_encoder_cells, critic_latent_dim, critic_head_cells
 
+
+def _trunk_inputs(
+    specs: Composite,
+    observation_key: NestedKey,
+    position_key: NestedKey,
+    position_slice: slice | None,
+    action_key: NestedKey,
+) -> tuple[int, Bounded, list[NestedKey]]:
+    """``(observation_dim, action_spec, trunk_in_keys)``, once the observation, action (and
+    position) specs are checked: per robot, of one team size, the action bounded."""
     observation_spec = _agent_spec(specs, observation_key, "observation")
     n_agents, observation_dim = observation_spec.shape[-2:]
     action_spec = _agent_spec(specs, action_key, "action")
@@ -552,73 +430,88 @@ def make_afor_actor_critic(
                 f"{what} spec {key!r} is for {spec.shape[-2]} agents, observation "
                 f"{observation_key!r} for {n_agents}"
             )
+    return observation_dim, action_spec, trunk_in_keys
 
-    # With a shared trunk, the key of its output: both sequences below leave it out of theirs.
+
+def _head_mlp(
+    in_features: int, cells: int, out_features: int, device: torch.device | str | None
+) -> MLP:
+    """Two linear layers with a ReLU between them: the policy head ``φ`` and the value head."""
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        depth=1,
+        num_cells=cells,
+        activation_class=nn.ReLU,
+        device=device,
+    )
+
+
+def _policy_head(
+    latent_dim: int, cells: int, action_dim: int, device: torch.device | str | None
+) -> nn.Sequential:
+    """``φ``: ``h [*batch, n, latent_dim] -> (loc, scale)``, each ``[*batch, n, action_dim]``
+    (the scale made positive by :class:`~tensordict.nn.NormalParamExtractor`)."""
+    return nn.Sequential(
+        _head_mlp(latent_dim, cells, 2 * action_dim, device), NormalParamExtractor()
+    )
+
+
+def _shared_trunk_networks(
+    actor: tuple[AFORTrunk, nn.Module],
+    critic: tuple[AFORTrunk, nn.Module],
+    trunk_in_keys: list[NestedKey],
+    observation_key: NestedKey,
+) -> tuple[TensorDictSequential, TensorDictSequential]:
+    """``(policy, critic)`` of their ``(trunk, head)``, the actor's trunk in both: a module of
+    its own in each sequence, which writes the embedding ``(*group, "embedding")`` for the
+    heads (:func:`single_pass_loss_networks` keeps it there)."""
+    (trunk, policy_head), (_, value_head) = actor, critic
     embedding_key = _sibling(observation_key, "embedding")
-
-    def make_trunk(encoder_cells: Sequence[int], latent_dim: int) -> AFORTrunk:
-        return AFORTrunk(
-            observation_dim,
-            comm_radius=comm_radius,
-            position_slice=position_slice,
-            encoder_cells=encoder_cells,
-            latent_dim=latent_dim,
-            aggregation=aggregation,
-            normalize_by_degree=normalize_by_degree,
-            message_cells=message_cells,
-            device=device,
-        )
-
-    def make_head(in_features: int, cells: int, out_features: int) -> MLP:
-        return MLP(
-            in_features=in_features,
-            out_features=out_features,
-            depth=1,
-            num_cells=cells,
-            activation_class=nn.ReLU,
-            device=device,
-        )
-
-    # Built in this order (actor trunk, critic trunk, policy head, value head) for any
-    # shared_trunk: a seed gives the same initial parameters as in earlier versions.
-    actor_trunk = make_trunk(encoder_cells, latent_dim)
-    critic_trunk = (
-        actor_trunk if shared_trunk else make_trunk(critic_encoder_cells, critic_latent_dim)
-    )
-    action_dim = action_spec.shape[-1]
-    policy_head = nn.Sequential(
-        make_head(latent_dim, head_cells, 2 * action_dim), NormalParamExtractor()
-    )
-    value_head = make_head(critic_latent_dim, critic_head_cells, 1)
-
     loc_key, scale_key = _sibling(observation_key, "loc"), _sibling(observation_key, "scale")
     value_key = _sibling(observation_key, "state_value")
-    if shared_trunk:
-        # The trunk is a module of its own in both sequences, which hand its embedding to the
-        # heads through the TensorDict (single_pass_loss_networks keeps it there).
-        trunk = TensorDictModule(actor_trunk, in_keys=trunk_in_keys, out_keys=[embedding_key])
-        # The embedding stays out of the outputs: a rollout would otherwise store latent_dim
-        # floats per robot and step.
-        policy = TensorDictSequential(
-            trunk,
-            TensorDictModule(policy_head, in_keys=[embedding_key], out_keys=[loc_key, scale_key]),
-            selected_out_keys=[loc_key, scale_key],
-        )
-        critic = TensorDictSequential(
-            trunk,
-            ValueOperator(value_head, in_keys=[embedding_key], out_keys=[value_key]),
-            selected_out_keys=[value_key],
-        )
-    else:
-        policy = TensorDictModule(
-            AFORNetwork(actor_trunk, policy_head),
-            in_keys=trunk_in_keys,
-            out_keys=[loc_key, scale_key],
-        )
-        critic = ValueOperator(
-            AFORNetwork(critic_trunk, value_head), in_keys=trunk_in_keys, out_keys=[value_key]
-        )
-    actor = ProbabilisticActor(
+    trunk_module = TensorDictModule(trunk, in_keys=trunk_in_keys, out_keys=[embedding_key])
+    # The embedding stays out of the outputs: a rollout would otherwise store latent_dim
+    # floats per robot and step.
+    policy = TensorDictSequential(
+        trunk_module,
+        TensorDictModule(policy_head, in_keys=[embedding_key], out_keys=[loc_key, scale_key]),
+        selected_out_keys=[loc_key, scale_key],
+    )
+    critic = TensorDictSequential(
+        trunk_module,
+        ValueOperator(value_head, in_keys=[embedding_key], out_keys=[value_key]),
+        selected_out_keys=[value_key],
+    )
+    return policy, critic
+
+
+def _separate_networks(
+    actor: tuple[AFORTrunk, nn.Module],
+    critic: tuple[AFORTrunk, nn.Module],
+    trunk_in_keys: list[NestedKey],
+    observation_key: NestedKey,
+) -> tuple[TensorDictModule, ValueOperator]:
+    """``(policy, critic)``, each one :class:`AFORNetwork` of its ``(trunk, head)``."""
+    loc_key, scale_key = _sibling(observation_key, "loc"), _sibling(observation_key, "scale")
+    policy = TensorDictModule(
+        AFORNetwork(*actor), in_keys=trunk_in_keys, out_keys=[loc_key, scale_key]
+    )
+    value_key = _sibling(observation_key, "state_value")
+    return policy, ValueOperator(AFORNetwork(*critic), in_keys=trunk_in_keys, out_keys=[value_key])
+
+
+def _probabilistic_actor(
+    policy: TensorDictModule,
+    observation_key: NestedKey,
+    action_key: NestedKey,
+    action_spec: Bounded,
+    device: torch.device | str | None,
+) -> ProbabilisticActor:
+    """The actor: ``policy``'s loc and scale, then a :class:`~torchrl.modules.TanhNormal` in
+    the bounds of ``action_spec``, writing the action and its log-probability."""
+    loc_key, scale_key = _sibling(observation_key, "loc"), _sibling(observation_key, "scale")
+    return ProbabilisticActor(
         module=policy,
         in_keys=[loc_key, scale_key],
         out_keys=[action_key],
@@ -630,7 +523,6 @@ def make_afor_actor_critic(
         },
         return_log_prob=True,
     )
-    return actor, critic
 
 
 def shared_trunk_of(actor: nn.Module, critic: nn.Module) -> TensorDictModule | None:
