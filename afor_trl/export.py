@@ -1,6 +1,7 @@
 """Export a trained policy for robots: ONNX (``onnxruntime``, no torch needed) and ``torch.export``.
 
-    python -m afor_trl.export checkpoints/no_layer/afor_wedge_n3-5-7-9_random_s0.pt --out exported/wedge
+    python -m afor_trl.export checkpoints/no_layer/afor_wedge_n3-5-7-9_random_s0.pt \
+        --out exported/wedge
 
 Writes to ``--out``:
 
@@ -31,12 +32,14 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torchrl.modules import ProbabilisticActor
 
 from afor_trl.checkpoint import load_policy
-from afor_trl.config import ConfigError, config_with_overrides, validate
+from afor_trl.config import Config, ConfigError, config_with_overrides, validate
+from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import formation_template, make_env, split_seed
 from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
-from envs.scenario import feature_size
+from envs.scenario import ScenarioConfig, feature_size
 
 __all__ = ["ExportedPolicy", "export_policy", "main"]
 
@@ -147,52 +150,104 @@ def export_policy(
         ConfigError: not a policy, a shared-trunk actor, ONNX asked for but not installed, or
             an export whose actions differ from the policy's.
     """
+    state, config, env, actor = _load_actor(checkpoint)
+    onnx = _onnx_wanted(onnx)
+    bounds = env.full_action_spec[env.action_key].space
+    exported = ExportedPolicy(_network(actor), bounds.low[0, 0], bounds.high[0, 0]).eval()
+
+    # Observations of real episodes, per team size: the tracing example and the check's data.
+    samples = {n: _episodes(config, actor, n, episodes) for n in config.team_sizes}
+    obs, pos, _ = samples[config.team_sizes[0]]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"pt2": _write_pt2(exported, (obs[:2], pos[:2]), out)}
+    if onnx:
+        files["onnx"] = _write_onnx(exported, (obs[:2], pos[:2]), out)
+    check = {"episodes_per_size": episodes, **_check_against_policy(out, files, samples, tolerance)}
+
+    description = _description(checkpoint, state, config, env, files, check)
+    (out / "policy.json").write_text(json.dumps(description, indent=1))
+    return description
+
+
+def _load_actor(
+    checkpoint: str | Path,
+) -> tuple[dict[str, Any], Config, CorridorFormationEnv, ProbabilisticActor]:
+    """The policy file's state, its config as executed on the CPU, a one-sub-env env of it
+    and its actor, in eval mode."""
     state = load_policy(checkpoint, "cpu")
     config = validate(config_with_overrides(state["config"], ["device=cpu"])).executed()
+    env = make_env(config, 1, 0)
+    actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
+    actor.load_state_dict(state["actor"])
+    actor.eval()
+    return state, config, env, actor
+
+
+def _onnx_wanted(onnx: bool | None) -> bool:
+    """Whether to write ``policy.onnx``: as asked, or (``None``) when the exporter is
+    installed; refuses a request it cannot meet."""
     has_onnx = all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "onnxruntime"))
     if onnx and not has_onnx:
         raise ConfigError(
             "ONNX export needs onnx, onnxscript and onnxruntime: pip install -e '.[export]'"
         )
-    onnx = has_onnx if onnx is None else onnx
-    env = make_env(config, 1, 0)
-    actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
-    actor.load_state_dict(state["actor"])
-    actor.eval()
-    bounds = env.full_action_spec[env.action_key].space
-    exported = ExportedPolicy(_network(actor), bounds.low[0, 0], bounds.high[0, 0]).eval()
+    return has_onnx if onnx is None else onnx
 
-    sizes = list(config.team_sizes)
-    samples = {n: _episodes(config, actor, n, episodes) for n in sizes}
-    obs, pos, _ = samples[sizes[0]]
+
+def _dynamic_shapes() -> dict[str, dict[int, torch.export.Dim]]:
+    """The batch of teams and the team size, dynamic in both inputs."""
     batch = torch.export.Dim("batch", min=1, max=1 << 20)
     team = torch.export.Dim("n_robots", min=2, max=64)
-    dynamic = {"observation": {0: batch, 1: team}, "position": {0: batch, 1: team}}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    program = torch.export.export(exported, (obs[:2], pos[:2]), dynamic_shapes=dynamic)
-    torch.export.save(program, out / "policy.pt2")
-    files = {"pt2": "policy.pt2"}
-    if onnx:
-        onnx_program = torch.onnx.export(
-            exported,
-            (obs[:2], pos[:2]),
-            dynamo=True,
-            input_names=["observation", "position"],
-            output_names=["action"],
-            dynamic_shapes=dynamic,
-        )
-        onnx_program.save(str(out / "policy.onnx"))
-        files["onnx"] = "policy.onnx"
+    return {"observation": {0: batch, 1: team}, "position": {0: batch, 1: team}}
 
-    # The check: every artefact against the TensorDict policy, on every team size.
-    check = {"episodes_per_size": episodes, "team_sizes": sizes, "max_abs_diff": {}}
-    loaded = torch.export.load(out / "policy.pt2").module()
+
+def _write_pt2(exported: ExportedPolicy, example: tuple[Tensor, Tensor], out: Path) -> str:
+    """``policy.pt2``: ``exported`` traced by ``torch.export`` on ``example`` (observation
+    ``[B, n, F]``, position ``[B, n, 2]``); returns the file's name."""
+    program = torch.export.export(exported, example, dynamic_shapes=_dynamic_shapes())
+    torch.export.save(program, out / "policy.pt2")
+    return "policy.pt2"
+
+
+def _write_onnx(exported: ExportedPolicy, example: tuple[Tensor, Tensor], out: Path) -> str:
+    """``policy.onnx``: ``exported`` through torch's dynamo ONNX exporter, traced on
+    ``example``; returns the file's name."""
+    onnx_program = torch.onnx.export(
+        exported,
+        example,
+        dynamo=True,
+        input_names=["observation", "position"],
+        output_names=["action"],
+        dynamic_shapes=_dynamic_shapes(),
+    )
+    onnx_program.save(str(out / "policy.onnx"))
+    return "policy.onnx"
+
+
+def _check_against_policy(
+    out: Path,
+    files: dict[str, str],
+    samples: dict[int, tuple[Tensor, Tensor, Tensor]],
+    tolerance: float,
+) -> dict[str, Any]:
+    """Every written artefact against the TensorDict policy's actions of ``samples`` (per team
+    size: observations, positions, actions ``[E·T, n, ·]``).
+
+    Returns:
+        the team sizes, ``max_abs_diff`` per size and artefact (m/s), and ``samples``, the
+        team states checked.
+
+    Raises:
+        ConfigError: an action differs by more than ``tolerance``.
+    """
+    check = {"team_sizes": list(samples), "max_abs_diff": {}}
+    loaded = torch.export.load(out / files["pt2"]).module()
     session = None
-    if onnx:
+    if "onnx" in files:
         import onnxruntime
 
-        session = onnxruntime.InferenceSession(str(out / "policy.onnx"))
+        session = onnxruntime.InferenceSession(str(out / files["onnx"]))
     for n, (o, p, a) in samples.items():
         with torch.no_grad():
             diffs = {"pt2": (loaded(o, p) - a).abs().max().item()}
@@ -207,72 +262,39 @@ def export_policy(
                 f"with {n} robots (tolerance {tolerance:g}); nothing is usable in {out}"
             )
     check["samples"] = sum(len(s[0]) for s in samples.values())
+    return check
 
+
+def _description(
+    checkpoint: str | Path,
+    state: dict[str, Any],
+    config: Config,
+    env: CorridorFormationEnv,
+    files: dict[str, str],
+    check: dict[str, Any],
+) -> dict[str, Any]:
+    """What ``policy.json`` says: the files, their interface, frames, limits, the robot and
+    sensor constants, the formation templates, where the policy comes from, and the check."""
     sim = env.sim.cfg
-    features = []
-    for name in config.env.features:
-        units, frame, meaning = FEATURE_DOCS[name]
-        size = feature_size(name, config.env.n_rays)
-        features.append(
-            {"name": name, "size": size, "units": units, "frame": frame, "meaning": meaning}
-        )
-    description = {
+    observation_dim = env.observation_spec["agents", "observation"].shape[-1]
+    return {
         "files": files,
-        "interface": {
-            "inputs": {
-                "observation": {
-                    "shape": ["batch", "n_robots", int(obs.shape[-1])],
-                    "dtype": "float32",
-                    "features": features,
-                    "note": "features concatenated in this order, per robot",
-                },
-                "position": {
-                    "shape": ["batch", "n_robots", 2],
-                    "dtype": "float32",
-                    "units": "m",
-                    "frame": "world",
-                    "note": "for the radius graph only: robots within comm_radius exchange "
-                    "messages",
-                },
-            },
-            "outputs": {
-                "action": {
-                    "shape": ["batch", "n_robots", 2],
-                    "dtype": "float32",
-                    "units": "m/s",
-                    "frame": "world",
-                    "meaning": "commanded velocity [v_x, v_y] of each robot",
-                }
-            },
-        },
+        "interface": _interface(config, int(observation_dim)),
         "coordinate_frames": {
             "world": "the corridor map's frame (x, y in m); the corridor runs along the centreline "
             "from its first point to its last",
             "team": "the formation template's frame: travel along +y, x to the right",
         },
-        "limits": {
-            "action_per_axis": [bounds.low.min().item(), bounds.high.max().item()],
-            "v_max": sim.v_max,
-            "a_max": sim.a_max,
-            "note": "the simulator clips each command to norm v_max and its change per step to "
-            "a_max·dt; a robot controller should do the same",
-            "safety": sim.safety,
-            "safety_margin_m": sim.safety_margin,
-            "safety_note": "brake: the policy was selected and tested with the braking layer "
-            "between its command and the robot "
-            "(envs.scenario.CorridorFormationSim._safe_command: the speed towards each teammate "
-            "and wall capped so that the robot can still stop, at a_max/2, margin "
-            "safety_margin_m); run the same layer on the robot. none: no layer",
-        },
+        "limits": _limits(sim, env.full_action_spec[env.action_key].space),
         "control_period_s": sim.dt,
         "robot_radius_m": sim.radius,
         "ray_range_m": sim.ray_range,
         "comm_radius_m": config.model.comm_radius,
         "formation": {
-            name: {str(n): formation_template(config, name, n).tolist() for n in sizes}
+            name: {str(n): formation_template(config, name, n).tolist() for n in config.team_sizes}
             for name in config.formation.names
         },
-        "team_sizes_trained": sizes,
+        "team_sizes_trained": list(config.team_sizes),
         "method": config.algo.name,
         "aggregation": config.model.aggregation,
         "checkpoint": str(checkpoint),
@@ -282,8 +304,63 @@ def export_policy(
         "check": check,
         "config": state["config"],
     }
-    (out / "policy.json").write_text(json.dumps(description, indent=1))
-    return description
+
+
+def _interface(config: Config, observation_dim: int) -> dict[str, Any]:
+    """``policy.json``'s inputs and outputs: shapes, units, frames, each observation
+    feature."""
+    features = []
+    for name in config.env.features:
+        units, frame, meaning = FEATURE_DOCS[name]
+        size = feature_size(name, config.env.n_rays)
+        features.append(
+            {"name": name, "size": size, "units": units, "frame": frame, "meaning": meaning}
+        )
+    return {
+        "inputs": {
+            "observation": {
+                "shape": ["batch", "n_robots", observation_dim],
+                "dtype": "float32",
+                "features": features,
+                "note": "features concatenated in this order, per robot",
+            },
+            "position": {
+                "shape": ["batch", "n_robots", 2],
+                "dtype": "float32",
+                "units": "m",
+                "frame": "world",
+                "note": "for the radius graph only: robots within comm_radius exchange messages",
+            },
+        },
+        "outputs": {
+            "action": {
+                "shape": ["batch", "n_robots", 2],
+                "dtype": "float32",
+                "units": "m/s",
+                "frame": "world",
+                "meaning": "commanded velocity [v_x, v_y] of each robot",
+            }
+        },
+    }
+
+
+def _limits(sim: ScenarioConfig, bounds: Any) -> dict[str, Any]:
+    """``policy.json``'s limits: what the simulator applied between the policy's command and
+    the robot (``bounds``: the action spec's box)."""
+    return {
+        "action_per_axis": [bounds.low.min().item(), bounds.high.max().item()],
+        "v_max": sim.v_max,
+        "a_max": sim.a_max,
+        "note": "the simulator clips each command to norm v_max and its change per step to "
+        "a_max·dt; a robot controller should do the same",
+        "safety": sim.safety,
+        "safety_margin_m": sim.safety_margin,
+        "safety_note": "brake: the policy was selected and tested with the braking layer "
+        "between its command and the robot "
+        "(envs.scenario.CorridorFormationSim._safe_command: the speed towards each teammate "
+        "and wall capped so that the robot can still stop, at a_max/2, margin "
+        "safety_margin_m); run the same layer on the robot. none: no layer",
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
