@@ -554,7 +554,7 @@ def single_pass_loss_networks(
     Both networks are made of the modules of ``actor`` and ``critic``: no parameter is copied.
     The value head alone cannot estimate advantages on rollouts that hold no embedding, so
     compute them with the full ``critic`` before the loss, e.g.
-    ``GAE(gamma=..., lmbda=..., value_network=critic)``, as :func:`afor_trl.train.add_advantages`
+    ``GAE(gamma=..., lmbda=..., value_network=critic)``, as :func:`afor_trl.ppo.add_advantages`
     does; ``ClipPPOLoss.forward`` then finds the advantages and does not run its own estimator.
 
     Args:
