@@ -1,54 +1,66 @@
-"""Structured-config schemas of the Hydra configs in ``conf/``, and their validation.
+"""Hydra's side of the configs in ``conf/``: composing, validating, and reading stored ones.
 
-Each group of ``conf/`` has a dataclass here (``formation/`` → :class:`FormationConfig`,
-``corridor/``, ``algo/``, ``model/``, ``train/``; ``env`` and the top-level keys live in
-``conf/config.yaml``). :class:`Config` is registered in Hydra's ``ConfigStore`` as
-``config_schema`` and is the first entry of ``config.yaml``'s defaults list, so Hydra refuses a
-key that is not in a schema (``train.lrr=1``) or a value of the wrong type (``train.lr=abc``) while
-it composes. :func:`validate` then checks values (``n_robots=1``, ``train.lr=-1``) and
-cross-field constraints, naming the offending key, before anything is built.
+Every default lives in ``conf/``, once; the schemas (:mod:`afor_trl.schemas`, re-exported here)
+give none that a YAML file sets, so ``Config()`` alone is refused and Python trains what
+``python -m afor_trl.train`` trains::
 
-A method of SPEC §5 is data, not code: ``algo/afor.yaml``, ``algo/bl.yaml`` and ``algo/dgnn.yaml``
-differ only in their reward weights (:class:`envs.RewardConfig`) and their default aggregation.
+    config = validate(compose_config(["formation=circle", "n_robots=7"]))
+    tc = dataclasses.replace(config.train, lr=1e-3)  # checked again
+
+:class:`Config` is registered in Hydra's ``ConfigStore`` as ``config_schema``, the first entry of
+``config.yaml``'s defaults list, so Hydra refuses a key that is not in a schema (``train.lrr=1``)
+or a value of the wrong type (``train.lr=abc``) while it composes. :func:`validate` then checks
+values (``n_robots=1``, ``train.lr=-1``) and cross-field constraints, naming the offending key,
+before anything is built.
+
+A method of docs/definitions.md §5 is data, not code: ``algo/afor.yaml``, ``algo/bl.yaml`` and
+``algo/dgnn.yaml`` differ only in their reward weights (:class:`envs.RewardConfig`) and their
+default aggregation.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import math
-import os
-from dataclasses import dataclass, field
-from enum import Enum
+import typing
 from pathlib import Path
 from typing import Any
 
-import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
-from torch import Tensor
+from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
-from afor_trl.files import FILE, load_corridor_file, load_formation_file
-from afor_trl.modules import AGGREGATIONS
-from envs import (
-    CORRIDORS,
-    FORMATIONS,
-    Corridor,
-    RandomCorridorConfig,
-    RewardConfig,
-    formation_offsets,
+from afor_trl.schemas import (
+    MAX_ROBOTS,
+    MAX_SEED,
+    MAX_TASKS,
+    RESUME_AUTO,
+    AlgoConfig,
+    Config,
+    CorridorConfig,
+    Curriculum,
+    EnvConfig,
+    FormationConfig,
+    LoggerKind,
+    LoggerOptions,
+    ModelConfig,
+    Schedule,
+    TrainConfig,
 )
-from envs.scenario import SAFETY_LAYERS, ScenarioConfig
+from envs.scenario import ScenarioConfig
 
 __all__ = [
+    "MAX_ROBOTS",
+    "MAX_SEED",
+    "MAX_TASKS",
+    "OLDER_CONFIG_VALUES",
+    "RESUME_AUTO",
     "AlgoConfig",
     "Config",
     "ConfigError",
-    "Curriculum",
     "CorridorConfig",
+    "Curriculum",
     "EnvConfig",
     "FormationConfig",
     "LoggerKind",
@@ -58,477 +70,15 @@ __all__ = [
     "TrainConfig",
     "compose_config",
     "config_dir",
+    "config_with_overrides",
+    "stored_config_defaults",
     "validate",
 ]
 
 
-MAX_ROBOTS = 16
-MAX_SEED = 1_000_000
-MAX_TASKS = 64
-RESUME_AUTO = "auto"  # resume=auto: the run directory's own checkpoint, when it has one
-
-
 class ConfigError(ValueError):
-    """A config value that is out of range or inconsistent; the message names the key."""
-
-
-class LoggerKind(Enum):
-    """``csv``: ``metrics.csv`` in the run dir; ``tensorboard``, ``wandb``, ``mlflow``: the
-    same, also streamed through TorchRL's logger of that name (``torchrl.record.loggers``),
-    with the resolved config as hyperparameters; ``none``: no metrics files (checkpoints and
-    the learning curve are still written)."""
-
-    csv = "csv"
-    tensorboard = "tensorboard"
-    wandb = "wandb"
-    mlflow = "mlflow"
-    none = "none"
-
-
-# The package each streaming logger needs.
-LOGGER_PACKAGES = {
-    LoggerKind.tensorboard: "tensorboard",
-    LoggerKind.wandb: "wandb",
-    LoggerKind.mlflow: "mlflow",
-}
-
-
-@dataclass
-class LoggerOptions:
-    """``logger_options``: where the streaming loggers send a run."""
-
-    project: str = "afor_trl"  # wandb: the project
-    name: str | None = None  # the run's (wandb) or experiment's (mlflow) name; null: the run dir's
-    offline: bool = False  # wandb: write to run_dir/wandb only (``wandb sync`` it later)
-    tracking_uri: str | None = None  # mlflow: the server or store; null: run_dir/mlruns
-
-
-class Curriculum(Enum):
-    """``success``: corridor=random's difficulty rises with the training success rate."""
-
-    success = "success"
-
-
-class Schedule(Enum):
-    """Learning-rate schedule over the training iterations."""
-
-    linear = "linear"  # to 0 at the last iteration
-    cosine = "cosine"  # cosine annealing to 0
-    constant = "constant"
-
-
-def _positive(value: float, name: str) -> None:
-    # `not >` also refuses NaN.
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-
-
-@dataclass
-class FormationConfig:
-    """``formation/``: the team's template (SPEC §3), or a list of templates that one policy
-    trains on together (``formation=all``, or ``formation.name=[circle,line]``), or a file of
-    offsets (``formation=file formation.path=PATH``, :mod:`afor_trl.files`)."""
-
-    name: Any = "wedge"  # a name of envs.FORMATIONS, or a list of them, or "file"
-    path: str | None = None  # name=file: a YAML/JSON file with `offsets` (afor_trl.files)
-
-    def __post_init__(self) -> None:
-        names = list(self.name) if isinstance(self.name, list | tuple) else [self.name]
-        if not names or len(set(names)) != len(names):
-            raise ValueError(f"name must be a formation or a list of distinct ones, got {names}")
-        for name in names:
-            if name not in FORMATIONS and name != FILE:
-                raise ValueError(
-                    f"name must be one of {sorted(FORMATIONS)} or {FILE!r}, got {name!r}"
-                )
-        if FILE in names:
-            if len(names) > 1:
-                raise ValueError(f"name={FILE} is one formation; it cannot be in a list")
-            if self.path is None:
-                raise ValueError(f"name={FILE} needs path=PATH, a YAML or JSON file of offsets")
-            load_formation_file(self.path)  # its own checks, naming the file
-        elif self.path is not None:
-            raise ValueError(f"path is for name={FILE} only, got name={self.name!r}")
-        self.name = names[0] if len(names) == 1 else names
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """The formations of the run, in order."""
-        return tuple(self.name) if isinstance(self.name, list) else (self.name,)
-
-    def template(self, name: str, n_robots: int) -> Tensor:
-        """The offsets ``[n, 2]`` of formation ``name`` (``"file"``: this config's file)."""
-        if name != FILE:
-            return formation_offsets(name, n_robots)
-        offsets = load_formation_file(self.path)
-        if len(offsets) != n_robots:
-            raise ValueError(
-                f"the formation file {self.path!r} has {len(offsets)} robots, not {n_robots}"
-            )
-        return offsets
-
-
-# The fields of CorridorConfig that are the distribution of `random` (RandomCorridorConfig).
-RANDOM_FIELDS = tuple(f.name for f in dataclasses.fields(RandomCorridorConfig))
-
-
-@dataclass
-class CorridorConfig:
-    """``corridor/``: a corridor preset (SPEC §2); for ``random``, the distribution it draws
-    from (the fields of :class:`envs.RandomCorridorConfig`, set in ``corridor/random.yaml``;
-    null for the fixed presets, which ignore them)."""
-
-    name: str = "narrowing"
-    length: list[float] | None = None
-    narrow_parts: list[int] | None = None
-    narrow_width: list[float] | None = None
-    narrow_length: list[float] | None = None
-    open_width: list[float] | None = None
-    open_margin: float | None = None
-    ramp_length: list[float] | None = None
-    step_fraction: float | None = None
-    bend: float | None = None
-    vertices: int | None = None
-    difficulty: float | None = None
-    open_curriculum: bool | None = None
-    path: str | None = None  # name=file: a YAML/JSON corridor file (afor_trl.files)
-
-    def __post_init__(self) -> None:
-        if self.name not in CORRIDORS and self.name != FILE:
-            raise ValueError(
-                f"name must be one of {sorted(CORRIDORS)} or {FILE!r}, got {self.name!r}"
-            )
-        if self.name == FILE:
-            if self.path is None:
-                raise ValueError(f"name={FILE} needs path=PATH, a YAML or JSON corridor file")
-            load_corridor_file(self.path)  # its own checks, naming the file
-        elif self.path is not None:
-            raise ValueError(f"path is for name={FILE} only, got name={self.name!r}")
-        # A fixed preset ignores them (a random run's stored config evaluated with
-        # corridor.name=curved keeps its distribution's keys).
-        if self.name == "random":
-            self.params()  # RandomCorridorConfig's own checks
-
-    def build(self) -> str | Corridor:
-        """What the simulator takes: the preset's name, or the file's :class:`Corridor`."""
-        return load_corridor_file(self.path) if self.name == FILE else self.name
-
-    def params(self) -> RandomCorridorConfig | None:
-        """The distribution of ``random`` (unset fields: the simulator's defaults); ``None``
-        for a fixed preset."""
-        if self.name != "random":
-            return None
-        given = {k: getattr(self, k) for k in RANDOM_FIELDS if getattr(self, k) is not None}
-        return RandomCorridorConfig(**given)
-
-
-@dataclass
-class AlgoConfig:
-    """``algo/``: a method of SPEC §5, i.e. its reward weights and its message passing."""
-
-    name: str = "afor"
-    aggregation: str = "afor"
-    reward: RewardConfig = field(default_factory=RewardConfig)
-
-    def __post_init__(self) -> None:
-        if self.aggregation not in AGGREGATIONS:
-            raise ValueError(
-                f"aggregation must be one of {list(AGGREGATIONS)}, got {self.aggregation!r}"
-            )
-
-
-@dataclass
-class ModelConfig:
-    """``model/``: the keyword arguments of :func:`afor_trl.modules.make_afor_actor_critic`."""
-
-    comm_radius: float = 2.0
-    aggregation: str = "afor"
-    normalize_by_degree: bool = False
-    shared_trunk: bool = False
-    encoder_cells: list[int] = field(default_factory=lambda: [128, 128, 128])
-    latent_dim: int = 128
-    head_cells: int = 128
-    message_cells: int = 128
-    # The critic's own widths; None: the actor's (shared_trunk: only the head may differ).
-    critic_encoder_cells: list[int] | None = None
-    critic_latent_dim: int | None = None
-    critic_head_cells: int | None = None
-
-    def __post_init__(self) -> None:
-        _positive(self.comm_radius, "comm_radius")
-        if self.aggregation not in AGGREGATIONS:
-            raise ValueError(
-                f"aggregation must be one of {list(AGGREGATIONS)}, got {self.aggregation!r}"
-            )
-        for name in ("latent_dim", "head_cells", "message_cells"):
-            _positive(getattr(self, name), name)
-        for name in ("critic_latent_dim", "critic_head_cells"):
-            if getattr(self, name) is not None:
-                _positive(getattr(self, name), name)
-        for name in ("encoder_cells", "critic_encoder_cells"):
-            cells = getattr(self, name)
-            if cells is not None and (not cells or min(cells) < 1):
-                raise ValueError(f"{name} must be positive widths, got {cells}")
-        if self.shared_trunk and (
-            self.critic_encoder_cells is not None or self.critic_latent_dim is not None
-        ):
-            raise ValueError(
-                "shared_trunk=true: the critic uses the actor's trunk, so critic_encoder_cells "
-                "and critic_latent_dim must be null (only critic_head_cells may differ)"
-            )
-
-
-@dataclass
-class EnvConfig:
-    """``env``: simulator options (:class:`envs.scenario.ScenarioConfig`, less the reward,
-    which comes from ``algo.reward``). Defaults are the simulator's own."""
-
-    max_steps: int = ScenarioConfig.max_steps
-    features: Any = ScenarioConfig.features  # a feature-set name or a list of features
-    n_rays: int = ScenarioConfig.n_rays
-    ray_range: float = ScenarioConfig.ray_range
-    start_jitter: float = ScenarioConfig.start_jitter
-    radius: float = ScenarioConfig.radius
-    v_max: float = ScenarioConfig.v_max
-    a_max: float = ScenarioConfig.a_max
-    dt: float = ScenarioConfig.dt
-    waypoints: str = ScenarioConfig.waypoints
-    gate_margin: float = ScenarioConfig.gate_margin
-    drive: str = ScenarioConfig.drive  # holonomic | differential (envs.drive)
-    # differential drive options (envs.drive.DifferentialDrive): track, wheel_radius,
-    # wheel_speed_max, heading_gain, reverse; unset ones Husky-like
-    differential: dict[str, Any] = field(default_factory=dict)
-    safety: str = ScenarioConfig.safety  # none | brake: the low-level braking layer
-    safety_margin: float = ScenarioConfig.safety_margin
-    # The layer the policy is evaluated and executed with: validation (best_checkpoint.pt),
-    # the end-of-run test, afor_trl.evaluate's and the export's default; null: safety's.
-    # E.g. safety=none eval_safety=brake trains without the layer and selects with it.
-    eval_safety: str | None = None
-
-    def __post_init__(self) -> None:
-        if self.eval_safety not in (None, *SAFETY_LAYERS):
-            raise ValueError(
-                f"eval_safety must be null or one of {SAFETY_LAYERS}, got {self.eval_safety!r}"
-            )
-        # The simulator's own checks, without building a simulator.
-        ScenarioConfig(**self.options())
-
-    def options(self) -> dict[str, Any]:
-        """The keyword options of ``CorridorFormationEnv``."""
-        options = dataclasses.asdict(self)
-        del options["eval_safety"]
-        if not isinstance(options["features"], str):
-            options["features"] = tuple(options["features"])
-        return options
-
-
-@dataclass
-class TrainConfig:
-    """``train/``: PPO, collection, evaluation and checkpoint settings.
-
-    Frames are team-steps (one step of one sub-env, all robots together), as TorchRL's collector
-    counts them; a minibatch holds whole teams, because message passing needs every robot.
-    """
-
-    total_frames: int = 3_000_000
-    frames_per_batch: int = 6_000
-    num_envs: int = 60
-    epochs: int = 10
-    minibatch_size: int = 400
-    lr: float = 3e-4
-    schedule: Schedule = Schedule.linear
-    clip_epsilon: float = 0.2
-    gamma: float = 0.99
-    lmbda: float = 0.95
-    entropy_coef: float = 1e-4
-    critic_coef: float = 1.0
-    separate_losses: bool = False  # a shared trunk trained by the policy loss only
-    normalize_advantage: bool = True
-    max_grad_norm: float = 1.0
-    # Ends an iteration's epochs early once a minibatch's approximate KL to the rollout
-    # policy (afor_trl.train.approx_kl) exceeds 1.5 × target_kl, as Stable-Baselines3 does;
-    # None: all epochs.
-    target_kl: float | None = None
-    eval_every: int = 10  # iterations; 0: only after the last one
-    eval_episodes: int = 100
-    checkpoint_every: int = 10  # iterations; a checkpoint is always written at the end
-    stagger_episodes: bool = True  # first episodes truncated at random times (see the sim)
-    # The end-of-run test of best_checkpoint.pt on the test split (afor_trl.evaluation):
-    # episodes per cell (0: no test), and team sizes besides the run's own (null: the run's).
-    test_episodes: int = 100
-    test_team_sizes: list[int] | None = None
-    # Curriculum over corridor=random's `difficulty` (the narrow parts' depth): it starts at
-    # curriculum_start and rises by curriculum_step (up to corridor.difficulty) after an
-    # iteration whose training episodes reach a robot SR >= curriculum_threshold, once the
-    # level has lasted an episode's worth of iterations (max_steps · num_envs / frames_per_batch,
-    # rounded up). Off: null; a fixed preset has no difficulty, so it trains without one.
-    curriculum: Curriculum | None = None
-    curriculum_start: float = 0.0
-    curriculum_step: float = 0.1
-    curriculum_threshold: float = 0.7
-
-    def __post_init__(self) -> None:
-        for name in (
-            "total_frames",
-            "frames_per_batch",
-            "num_envs",
-            "epochs",
-            "minibatch_size",
-            "lr",
-            "clip_epsilon",
-            "max_grad_norm",
-            "eval_episodes",
-            "checkpoint_every",
-        ):
-            _positive(getattr(self, name), name)
-        if self.target_kl is not None:
-            _positive(self.target_kl, "target_kl")
-        if self.test_team_sizes is not None and (
-            not self.test_team_sizes or min(self.test_team_sizes) < 2
-        ):
-            raise ValueError(f"test_team_sizes must be team sizes >= 2, got {self.test_team_sizes}")
-        for name in ("curriculum_start", "curriculum_step", "curriculum_threshold"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-        for name in ("entropy_coef", "critic_coef", "eval_every", "test_episodes"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
-        if not 0 <= self.lmbda <= 1:
-            raise ValueError(f"lmbda must be in [0, 1], got {self.lmbda!r}")
-        if self.frames_per_batch % self.num_envs:
-            raise ValueError(
-                f"frames_per_batch={self.frames_per_batch} must be a multiple of "
-                f"num_envs={self.num_envs} (each sub-env steps frames_per_batch / num_envs times)"
-            )
-        if self.minibatch_size > self.frames_per_batch:
-            raise ValueError(
-                f"minibatch_size={self.minibatch_size} exceeds frames_per_batch="
-                f"{self.frames_per_batch} (both count team-steps)"
-            )
-        if self.frames_per_batch % self.minibatch_size:
-            raise ValueError(
-                f"frames_per_batch={self.frames_per_batch} must be a multiple of minibatch_size="
-                f"{self.minibatch_size}, so that each epoch visits every frame once"
-            )
-        if self.total_frames < self.frames_per_batch:
-            raise ValueError(
-                f"total_frames={self.total_frames} is less than one batch "
-                f"(frames_per_batch={self.frames_per_batch})"
-            )
-
-    @property
-    def iterations(self) -> int:
-        """Number of collect-and-update iterations (the collector rounds up to whole batches)."""
-        return math.ceil(self.total_frames / self.frames_per_batch)
-
-
-@dataclass
-class Config:
-    """The whole training config: ``conf/config.yaml`` with its groups."""
-
-    formation: FormationConfig = field(default_factory=FormationConfig)
-    corridor: CorridorConfig = field(default_factory=CorridorConfig)
-    algo: AlgoConfig = field(default_factory=AlgoConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    env: EnvConfig = field(default_factory=EnvConfig)
-    n_robots: Any = 5  # a team size >= 2, or a list of them that one policy trains on
-    seed: int = 0
-    device: str = "cpu"
-    threads: int = 1  # torch's intra-op CPU threads for the run
-    # auto: continue the run directory's checkpoint.pt when there is one (a requeued job goes
-    # on by itself); a path: continue that checkpoint; null: start afresh in an empty directory
-    resume: str | None = RESUME_AUTO
-    logger: LoggerKind = LoggerKind.csv
-    logger_options: LoggerOptions = field(default_factory=LoggerOptions)
-
-    def __post_init__(self) -> None:
-        sizes = list(self.n_robots) if isinstance(self.n_robots, list | tuple) else [self.n_robots]
-        if not sizes or len(set(sizes)) != len(sizes):
-            raise ValueError(
-                f"n_robots must be a team size or a list of distinct ones, got {sizes}"
-            )
-        for n in sizes:
-            if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_ROBOTS:
-                raise ValueError(
-                    f"n_robots must be integers in [2, {MAX_ROBOTS}], got {n!r} in {sizes}"
-                )
-        self.n_robots = sizes[0] if len(sizes) == 1 else sizes
-        if self.formation.name == FILE:
-            count = len(load_formation_file(self.formation.path))
-            if sizes != [count]:
-                raise ValueError(
-                    f"the formation file {self.formation.path!r} has {count} robots: "
-                    f"n_robots must be {count}, got {self.n_robots}"
-                )
-        if not 0 <= self.seed < MAX_SEED:
-            raise ValueError(
-                f"seed must be in [0, {MAX_SEED}) (the validation and test splits' seeds lie "
-                f"above it, see afor_trl.evaluation.split_seed), got {self.seed}"
-            )
-        if self.threads < 1:
-            raise ValueError(f"threads must be >= 1, got {self.threads}")
-        tasks = len(self.tasks)
-        if tasks > MAX_TASKS:
-            raise ValueError(
-                f"{tasks} formation × team-size tasks; at most {MAX_TASKS} train together"
-            )
-        tc = self.train
-        for name in ("num_envs", "frames_per_batch"):
-            if getattr(tc, name) % tasks:
-                raise ValueError(
-                    f"train.{name}={getattr(tc, name)} must be a multiple of the number of "
-                    f"formation × team-size tasks ({tasks}): each task gets an equal share"
-                )
-        if tc.frames_per_batch // tasks < tc.frames_per_batch // tc.minibatch_size:
-            raise ValueError(
-                f"train.frames_per_batch={tc.frames_per_batch} gives each of the {tasks} tasks "
-                f"fewer frames than the {tc.frames_per_batch // tc.minibatch_size} minibatches "
-                "of an epoch"
-            )
-        if (tc.frames_per_batch // tasks) % (tc.num_envs // tasks):
-            raise ValueError(
-                f"train.frames_per_batch / tasks = {tc.frames_per_batch // tasks} must be a "
-                f"multiple of train.num_envs / tasks = {tc.num_envs // tasks}"
-            )
-        try:
-            device = torch.device(self.device)
-        except RuntimeError as err:
-            raise ValueError(f"device={self.device!r} is not a torch device: {err}") from None
-        if device.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(
-                f"device={self.device!r} but CUDA is not available (torch {torch.__version__}, "
-                f"{'no CUDA build' if torch.version.cuda is None else 'no GPU visible'}); "
-                "use device=cpu"
-            )
-        if self.resume not in (None, RESUME_AUTO) and not os.path.isfile(self.resume):
-            raise ValueError(f"resume={self.resume!r}: no such checkpoint file")
-        package = LOGGER_PACKAGES.get(self.logger)
-        if package is not None and importlib.util.find_spec(package) is None:
-            raise ValueError(
-                f"logger={self.logger.value} needs the {package} package: pip install {package}"
-            )
-
-    @property
-    def team_sizes(self) -> tuple[int, ...]:
-        """The team sizes of the run, in order."""
-        return tuple(self.n_robots) if isinstance(self.n_robots, list) else (self.n_robots,)
-
-    @property
-    def tasks(self) -> tuple[tuple[str, int], ...]:
-        """``(formation, n_robots)`` of every task the run trains on together: each formation
-        at each team size."""
-        return tuple((f, n) for f in self.formation.names for n in self.team_sizes)
-
-    def executed(self) -> Config:
-        """A copy of this config as its policy is evaluated and executed: ``env.safety`` is
-        ``env.eval_safety`` where that is set (validation and test of a run, the default of
-        ``afor_trl.evaluate`` and of the export), training's own where it is null."""
-        safety = self.env.safety if self.env.eval_safety is None else self.env.eval_safety
-        env = dataclasses.replace(self.env, safety=safety, eval_safety=None)
-        return dataclasses.replace(self, env=env)
+    """A config value that is out of range, inconsistent or missing; the message names the
+    key."""
 
 
 ConfigStore.instance().store(name="config_schema", node=Config)
@@ -563,10 +113,16 @@ def validate(cfg: DictConfig) -> Config:
     """Checks every value of a composed config and returns it as a typed :class:`Config`.
 
     Raises:
-        ConfigError: a value out of range or inconsistent; the message names the key, e.g.
-            ``invalid config train: lr must be > 0, got -1.0``.
+        ConfigError: a value out of range, inconsistent or missing; the message names the key,
+            e.g. ``invalid config train: lr must be > 0, got -1.0``.
     """
-    _check(cfg, "")
+    try:
+        _check(cfg, "")
+    except MissingMandatoryValue as err:
+        raise ConfigError(
+            f"invalid config: {err.full_key} has no value; every key takes one from its "
+            "conf/ file (an option file of your own must set it) or from an override"
+        ) from None
     return OmegaConf.to_object(cfg)
 
 
@@ -592,14 +148,66 @@ def compose_config(overrides: list[str] | None = None) -> DictConfig:
             GlobalHydra.instance().initialize(saved)
 
 
+# Keys that a config stored by an earlier version of this code (a checkpoint's) may lack and that
+# have no default in the schemas, with the value such a config is read with; a key that
+# changes what a run does takes the value that keeps the stored run's behaviour (e.g.
+# env.waypoints: point, the simulator's; env.eval_safety: null, the training layer).
+OLDER_CONFIG_VALUES: dict[str, Any] = {
+    "threads": 1,
+    "logger_options": {"project": "afor_trl", "name": None, "offline": False, "tracking_uri": None},
+    "model": {"critic_encoder_cells": None, "critic_latent_dim": None, "critic_head_cells": None},
+    "train": {
+        "separate_losses": False,
+        "target_kl": None,
+        "stagger_episodes": True,
+        "test_episodes": 100,
+        "test_team_sizes": None,
+        "curriculum": None,
+        "curriculum_start": 0.0,
+        "curriculum_step": 0.1,
+        "curriculum_threshold": 0.7,
+    },
+    "env": {
+        "waypoints": ScenarioConfig.waypoints,
+        "safety": ScenarioConfig.safety,
+        "eval_safety": None,
+    },
+}
+
+
+def _schema_defaults(schema: type) -> dict[str, Any]:
+    """The defaults ``schema`` and its sub-schemas give themselves, as a nested dict."""
+    hints = typing.get_type_hints(schema)
+    defaults: dict[str, Any] = {}
+    for f in dataclasses.fields(schema):
+        if dataclasses.is_dataclass(hints[f.name]):
+            defaults[f.name] = _schema_defaults(hints[f.name])
+        elif f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return defaults
+
+
+def stored_config_defaults() -> dict[str, Any]:
+    """The value of every key that a stored config may lack, as a nested dict: the schemas' own
+    defaults and :data:`OLDER_CONFIG_VALUES` (what :func:`config_with_overrides` fills in)."""
+    defaults = OmegaConf.merge(_schema_defaults(Config), OLDER_CONFIG_VALUES)
+    return OmegaConf.to_container(defaults)
+
+
 def config_with_overrides(
     resolved: dict[str, Any], overrides: list[str] | None = None
 ) -> DictConfig:
     """A run's resolved config (as a checkpoint stores it) with ``key=value`` overrides on top,
-    checked against the schema like a composed one (pass it to :func:`validate`)."""
+    checked against the schema like a composed one (pass it to :func:`validate`). Keys it lacks
+    take :func:`stored_config_defaults`."""
     try:
         return OmegaConf.merge(
-            OmegaConf.structured(Config), resolved, OmegaConf.from_dotlist(list(overrides or []))
+            OmegaConf.structured(Config),
+            OLDER_CONFIG_VALUES,
+            resolved,
+            OmegaConf.from_dotlist(list(overrides or [])),
         )
     except (OmegaConfBaseException, ValueError) as err:
         raise ConfigError(f"invalid config: {err}") from None

@@ -1,4 +1,4 @@
-# Training config of `python -m afor_trl.train` (schema: afor_trl/config.py, validated at start).
+# Training config of `python -m afor_trl.train` (schemas: afor_trl/schemas.py; checked at start).
 #   python -m afor_trl.train                      # one policy, wedges of 3-9, random corridors
 #   python -m afor_trl.train formation=circle n_robots=7
 #   python -m afor_trl.train algo=dgnn train.total_frames=1_000_000
@@ -13,6 +13,7 @@ defaults:
   - algo: afor
   - model: gnn
   - train: default
+  - env: default
   - _self_
 
 # One policy for teams of 3 to 9 (a task per size, each an equal share of every batch); an int
@@ -20,6 +21,7 @@ defaults:
 n_robots: [3, 5, 7, 9]
 seed: 0
 device: cpu  # or cuda, cuda:1; refused at start when CUDA is not available
+threads: 1  # torch's intra-op CPU threads: one keeps runs side by side from stalling each other
 # auto: continue this run directory's checkpoint.pt when it has one, so that a requeued job
 # (the same command and hydra.run.dir) goes on by itself; a path: continue that checkpoint
 # exactly (same overrides needed); null: start afresh, refused where a checkpoint would be lost
@@ -30,35 +32,6 @@ logger_options:
   name: null  # wandb run / mlflow experiment name; null: the run directory's
   offline: false  # wandb: write under the run directory only, `wandb sync` later
   tracking_uri: null  # mlflow server or database; null: sqlite in the run directory
-
-# Simulator options (envs.scenario.ScenarioConfig); the reward weights come from algo.reward.
-env:
-  max_steps: 400  # 20 s episodes (the authors used 750 [ref]); a team crosses in about 10 s,
-  # and shorter episodes trained far better here (results/train_tuning.md, runs E and F)
-  # A feature set of envs.scenario.FEATURE_SETS or a list of features: here the translation-
-  # invariant set plus range rays, so that a robot sees a narrowing before it reaches it.
-  features:
-    - goal_relative
-    - velocity
-    - wall_distance
-    - wall_vector
-    - waypoint_direction
-    - slot_offset
-    - rays
-  n_rays: 8
-  # Each robot heads for the nearest point of its waypoint's cross-section ("gate"), not the
-  # centreline point ("point", SPEC §4): on bent corridors every vertex is a waypoint, and
-  # teams that all aimed at one point jammed (results/generalisation.md).
-  waypoints: gate
-  # The braking layer (README: "The braking layer"): each robot's command is capped towards
-  # teammates and walls so that it can still stop. safety is the layer of training: none, the
-  # paper's setting (as for the policies of checkpoints/ and results/table1.md), or brake.
-  safety: none
-  # The layer of validation (which best_checkpoint.pt is), the end-of-run test and the
-  # policy's default execution (afor_trl.evaluate, the export); null: safety's. The recipe
-  # trains without the layer and selects and tests with it: it scored higher than training
-  # with it (results/generalisation_select_brake.md, results/generalisation_brake.md).
-  eval_safety: brake
 
 hydra:
   run:

@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
+import subprocess
+import sys
+import typing
 
 import pytest
 import torch
+import yaml
 from hydra.errors import ConfigCompositionException, MissingConfigException
 from omegaconf import OmegaConf
 
+import afor_trl.schemas
 import afor_trl.train
 from afor_trl.config import (
+    OLDER_CONFIG_VALUES,
     Config,
     ConfigError,
     LoggerKind,
@@ -19,15 +26,65 @@ from afor_trl.config import (
     compose_config,
     config_dir,
     config_with_overrides,
+    stored_config_defaults,
     validate,
 )
+from afor_trl.env import CorridorFormationEnv
 from afor_trl.modules import AGGREGATIONS
 from envs import CORRIDORS, FORMATIONS, RandomCorridorConfig, RewardConfig
 from envs.scenario import FEATURE_SETS, ScenarioConfig
 
+# The groups of conf/config.yaml's defaults list (conf/tools/ and conf/hydra/ are not the
+# training config's).
+GROUPS = ("formation", "corridor", "algo", "model", "train", "env")
+
 
 def group_options(group: str) -> set[str]:
     return {p.stem for p in (config_dir() / group).glob("*.yaml")}
+
+
+def schemas() -> list[type]:
+    """The dataclasses of afor_trl.schemas (envs' own types, e.g. RewardConfig, excluded)."""
+    return [
+        cls
+        for cls in vars(afor_trl.schemas).values()
+        if dataclasses.is_dataclass(cls) and cls.__module__ == afor_trl.schemas.__name__
+    ]
+
+
+def stated_keys(tree: dict, schema: type, prefix: str = ""):
+    """``(dotted key, schema, field)`` of every key a YAML file states, down to the schemas
+    of afor_trl.schemas."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    hints = typing.get_type_hints(schema)
+    for key, value in tree.items():
+        yield f"{prefix}{key}", schema, fields[key]
+        sub = hints[key]
+        if isinstance(value, dict) and sub in schemas():
+            yield from stated_keys(value, sub, f"{prefix}{key}.")
+
+
+def yaml_files() -> dict[str, tuple[type, dict]]:
+    """Each YAML file of the training config, with the schema of the node it fills, less its
+    defaults list and Hydra's own settings."""
+    hints = typing.get_type_hints(Config)
+    paths = {"config.yaml": Config}
+    for group in GROUPS:
+        for path in sorted((config_dir() / group).glob("*.yaml")):
+            paths[f"{group}/{path.name}"] = hints[group]
+    files = {}
+    for name, schema in paths.items():
+        tree = OmegaConf.to_container(OmegaConf.load(config_dir() / name))
+        files[name] = (schema, {k: v for k, v in tree.items() if k not in ("defaults", "hydra")})
+    return files
+
+
+def states(tree: dict, key: str) -> bool:
+    for part in key.split("."):
+        if not isinstance(tree, dict) or part not in tree:
+            return False
+        tree = tree[part]
+    return True
 
 
 def test_default_config_is_afor_wedge_over_team_sizes_on_random_corridors():
@@ -44,6 +101,90 @@ def test_default_config_is_afor_wedge_over_team_sizes_on_random_corridors():
     assert config.train.schedule is Schedule.linear
     assert config.logger is LoggerKind.csv
     assert config.resume == "auto"
+
+
+@pytest.mark.parametrize("schema", schemas(), ids=lambda schema: schema.__name__)
+def test_a_schema_alone_is_not_a_config(schema):
+    # Its defaults are in conf/ only: built without values it is refused, not a second recipe.
+    with pytest.raises(TypeError, match="missing .*required keyword-only argument"):
+        schema()
+
+
+def test_every_default_lives_in_one_place():
+    """A key that a YAML file states has no default in its schema, unless the default is None
+    and some option of the group leaves the key out (None is what that option means), so a
+    schema default and a YAML default never compete."""
+    files = yaml_files()
+    for name, (schema, tree) in files.items():
+        group = name.partition("/")[0]
+        options = [other for other in files if other.startswith(f"{group}/")]
+        for key, _, f in stated_keys(tree, schema):
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                continue
+            assert f.default is None, f"{name}: {key} also has the schema default {f.default!r}"
+            assert any(not states(files[other][1], key.partition(".")[2]) for other in options), (
+                f"{name}: every {group} option states {key}, so it needs no schema default"
+            )
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_every_option_gives_every_key_a_value(group):
+    for option in sorted(group_options(group) - {"file"}):  # file: test_files.py
+        config = validate(compose_config([f"{group}={option}"]))  # a missing value would raise
+        assert isinstance(getattr(config, group), typing.get_type_hints(Config)[group])
+
+
+def test_python_trains_what_the_command_line_trains():
+    overrides = ["formation=circle", "n_robots=7"]
+    printed = subprocess.run(
+        [sys.executable, "-m", "afor_trl.train", "--cfg", "job", *overrides],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    ).stdout
+    composed = compose_config(overrides)
+    assert yaml.safe_load(printed) == OmegaConf.to_container(composed, enum_to_str=True)
+    # What a run stores and evaluation reads back is that config too.
+    stored = OmegaConf.to_container(composed, resolve=True, enum_to_str=True)
+    assert validate(config_with_overrides(stored)) == validate(composed)
+
+
+def test_env_is_a_config_group():
+    assert group_options("env") == {"default"}
+    assert "env" not in OmegaConf.load(config_dir() / "config.yaml")
+    config = validate(compose_config(["env=default", "env.max_steps=60"]))
+    assert config.env.max_steps == 60 and config.env.waypoints == "gate"
+    with pytest.raises(MissingConfigException, match="env/fast"):
+        compose_config(["env=fast"])
+
+
+def test_a_stored_config_without_later_keys_reads_them_as_older_runs_ran():
+    stored = OmegaConf.to_container(
+        compose_config(["corridor=narrowing", "n_robots=5"]), resolve=True, enum_to_str=True
+    )
+    for key, value in OLDER_CONFIG_VALUES.items():
+        for sub in value if isinstance(value, dict) else []:
+            del stored[key][sub]
+        if not isinstance(value, dict):
+            del stored[key]
+    del stored["formation"]["path"], stored["env"]["drive"]
+    config = validate(config_with_overrides(stored))
+    # The simulator's point waypoints, no curriculum, and evaluated with the training layer.
+    assert config.env.waypoints == "point" and config.train.curriculum is None
+    assert config.env.eval_safety is None and config.executed().env.safety == "none"
+    assert config.formation.path is None and config.env.drive == "holonomic"
+    assert config.threads == 1 and config.logger_options.project == "afor_trl"
+    defaults = stored_config_defaults()
+    assert defaults["env"]["eval_safety"] is None and defaults["formation"]["path"] is None
+    assert "lr" not in defaults["train"]  # every stored config has it
+
+
+def test_a_key_without_a_value_fails_naming_it():
+    stored = OmegaConf.to_container(compose_config(), resolve=True, enum_to_str=True)
+    del stored["train"]["lr"]
+    with pytest.raises(ConfigError, match=r"train\.lr has no value"):
+        validate(config_with_overrides(stored))
 
 
 def test_env_options_are_the_simulators():
@@ -175,7 +316,7 @@ def test_a_bad_value_fails_before_any_env_is_built(monkeypatch, tmp_path):
     def refuse(*args, **kwargs):
         raise AssertionError("an env was built before the config was checked")
 
-    monkeypatch.setattr(afor_trl.train, "CorridorFormationEnv", refuse)
+    monkeypatch.setattr(CorridorFormationEnv, "__init__", refuse)
     with pytest.raises(ConfigError, match="n_robots"):
         afor_trl.train.train(compose_config(["n_robots=1"]), tmp_path)
     assert list(tmp_path.iterdir()) == []
