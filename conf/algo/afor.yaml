@@ -1,7 +1,9 @@
-# AFOR (SPEC §5): classic rewards + gap use + spring-damper R_adapt, AFOR message passing.
+# AFOR (docs/definitions.md §5): classic rewards + gap use + spring-damper R_adapt, AFOR message
+# passing.
 name: afor
 # Eq. (1) with its own self weight and the mean over neighbours: the literal form
-# (model.aggregation=afor) did not learn over team sizes 3-9 (results/generalisation.md).
+# (model.aggregation=afor) does not learn over team sizes 3-9 (docs/implementation.md,
+# "Eq. (1): the message passing").
 aggregation: afor_mean
 reward:
   gap: 2.0

@@ -1,5 +1,5 @@
-# DGNN (Blumenkamp et al., ICRA 2022; SPEC §5): classic rewards only (no gap use, no R_adapt),
-# aggregation sum_j MLP(z_j - z_i) over the neighbours within model.comm_radius.
+# DGNN (Blumenkamp et al., ICRA 2022; docs/definitions.md §5): classic rewards only (no gap use,
+# no R_adapt), aggregation sum_j MLP(z_j - z_i) over the neighbours within model.comm_radius.
 name: dgnn
 aggregation: dgnn
 reward:

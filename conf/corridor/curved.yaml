@@ -1,2 +1,2 @@
-# SPEC §2 / paper Fig. 6: an S-shaped centreline with several narrow parts.
+# docs/definitions.md §2 / paper Fig. 6: an S-shaped centreline with several narrow parts.
 name: curved

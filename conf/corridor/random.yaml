@@ -1,6 +1,7 @@
-# SPEC §2, §8: a corridor drawn per sub-env at every reset (envs.RandomCorridorConfig), the
-# training distribution of policies that generalise. Validation episodes draw from it with seeds
-# disjoint from training, the end-of-run test with other ones (afor_trl.evaluation.split_seed).
+# docs/definitions.md §2, §8: a corridor drawn per sub-env at every reset
+# (envs.RandomCorridorConfig), the training distribution of policies that generalise. Validation
+# episodes draw from it with seeds disjoint from training, the end-of-run test with other ones
+# (afor_trl.evaluation.split_seed).
 name: random
 length: [2.5, 5.0]  # m, entry to exit
 narrow_parts: [1, 3]  # how many narrow parts

@@ -1,16 +1,13 @@
 # PPO settings. Frames are team-steps (one sub-env step, all robots), as the collector counts.
-# Settings of the tuning runs on the default task (wedge of 5, narrowing): 4 epochs of 1,000-frame
-# minibatches per 6,000-frame batch take 1.15 s per iteration on one CPU thread (1.3 s when they
-# were chosen), against 6.8 s then with the settings of TorchRL's MAPPO recipe (10 epochs of
-# 400) and 128-wide modules.
-# The generalising default (random corridors, n = 3, 5, 7, 9: four tasks of 30 sub-envs, 50 steps
-# each per batch) takes about 2.5 s per iteration on one CPU thread; 120 sub-envs and
-# 2,000-frame minibatches are 1.4x and 1.15x cheaper per iteration than 60 and 1,000 with four
-# tasks (the per-step and per-call overheads are per task).
+# On the single task (wedge of 5, narrowing) 4 epochs of 1,000-frame minibatches per 6,000-frame
+# batch take 1.15 s per iteration on one CPU thread, where TorchRL's MAPPO settings (10 epochs of
+# 400) and 128-wide modules take about six times as long. The default run (random corridors,
+# n = 3, 5, 7, 9: four tasks of 30 sub-envs, 50 steps each per batch) takes about 2.5 s per
+# iteration; with four tasks, 120 sub-envs and 2,000-frame minibatches are 1.4x and 1.15x cheaper
+# per iteration than 60 and 1,000 (the per-step and per-call overheads are per task).
 # Validated with the braking layer (env.eval_safety=brake), the validation SR is 0.97-1.00 at
-# every evaluation from 240k frames, about 10-12 min on one CPU thread
-# (results/generalisation_select_brake.md); validated without it, 2.4M frames were needed to
-# plateau near 0.6 (results/generalisation.md). 1.2M frames did not score higher (ibid.).
+# every evaluation from 240k frames, about 10-12 min on one CPU thread, and 1.2M frames score no
+# higher (docs/implementation.md, "The default recipe"; docs/design_notes.md).
 total_frames: 600_000
 frames_per_batch: 6_000
 num_envs: 120  # 50 steps per sub-env per batch
@@ -21,8 +18,8 @@ schedule: linear  # linear | cosine | constant
 clip_epsilon: 0.2
 gamma: 0.99
 lmbda: 0.95
-# With 1e-3 the policy's noise shrank while it was stuck in ledge traps and deadlocks; with 1e-2
-# the best evaluated policy of seeds 0, 1 and 2 scored SR 1.00 (results/train_tuning.md, H64).
+# 1e-2 keeps the policy's noise up while it is stuck in ledge traps and deadlocks, where 1e-3 lets
+# it shrink (docs/design_notes.md).
 entropy_coef: 1.0e-2
 critic_coef: 1.0
 separate_losses: false  # with model.shared_trunk: true, the value loss leaves the trunk alone
@@ -31,7 +28,7 @@ max_grad_norm: 1.0
 target_kl: null  # stop an iteration's epochs once a minibatch's approximate KL > 1.5 × this
 # Iterations between evaluations (0: only after the last one). The deterministic policy's SR
 # swings between evaluations, so frequent ones are what best_checkpoint.pt selects from
-# (results/train_tuning.md); 100 episodes take about 3 s on one CPU thread. They are the
+# (docs/design_notes.md); 100 episodes take about 3 s on one CPU thread. They are the
 # validation split (afor_trl.evaluation): seeds disjoint from training, shared among the tasks
 # of a run over several formations or team sizes (rounded up to whole episodes per task).
 eval_every: 20
