@@ -1,4 +1,4 @@
-"""Decentralised execution of a trained AFOR or DGNN actor (issue 11, item 3).
+"""Decentralised execution of a trained AFOR or DGNN actor.
 
 In training (and in the exported policy) one computation sees the whole team and builds the
 radius graph from every position. Here each robot computes its own action from what it has:

@@ -2,7 +2,7 @@
 
 Keys (TorchRL's multi-agent convention, group ``"agents"``, ``B = num_envs``, ``n = n_robots``):
 
-- ``("agents", "observation")`` ``[B, n, F]``: the configured features (SPEC §1);
+- ``("agents", "observation")`` ``[B, n, F]``: the configured features (docs/definitions.md §1);
 - ``("agents", "position")`` ``[B, n, 2]``: world positions, for the team's radius graph;
 - ``("agents", "action")`` ``[B, n, 2]``: commanded velocity, bounded by ``v_max`` per axis;
 - ``("next", "agents", "reward")`` ``[B, n, 1]``: the weighted sum of the reward terms;

@@ -1,4 +1,12 @@
-"""Evaluation splits and the generalisation test (SPEC §8).
+"""The one evaluation path: splits, cells, methods, and :func:`evaluate` (docs/definitions.md §8).
+
+Every figure of this project comes from :func:`evaluate_cell` (or its loop :func:`evaluate`):
+a :class:`Method` (the policies of one method's training seeds, or a scripted controller) on
+``episodes`` episodes of a cell ``(corridor, formation, n_robots)``, executed under a
+:class:`~afor_trl.conditions.Condition`, scored by :func:`afor_trl.metrics.episode_scores` and
+summarised as one row of one schema (:func:`summarise`: SR and team SR in percent, CFI ×100,
+oscillation, formation error, with 95 % intervals). The end-of-run test of a training run,
+``python -m afor_trl.evaluate`` and every study of ``python -m afor_trl.experiments`` use it.
 
 Three disjoint streams of episodes, each from its own seeds (:func:`split_seed`):
 
@@ -17,31 +25,62 @@ splits' blocks never overlap (tested), so no validation or test episode is a tra
 from __future__ import annotations
 
 import dataclasses
-import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from torch import Tensor, nn
 
-from afor_trl.config import MAX_SEED, MAX_TASKS, Config
+from afor_trl.checkpoint import RESUME_MAY_DIFFER, _flatten, load_policy
+from afor_trl.conditions import Condition
+from afor_trl.config import (
+    MAX_SEED,
+    MAX_TASKS,
+    Config,
+    ConfigError,
+    compose_config,
+    config_with_overrides,
+    validate,
+)
 from afor_trl.env import CorridorFormationEnv
-from afor_trl.files import FILE, is_file_spec, load_corridor_file, load_formation_file
-from afor_trl.metrics import evaluate
-from envs import Corridor, formation_offsets
+from afor_trl.files import (
+    FILE,
+    FileSpecError,
+    is_file_spec,
+    load_corridor_file,
+    load_formation_file,
+)
+from afor_trl.metrics import CFI_DELTAS, Episodes, bootstrap_ci, collect_episodes, episode_scores
+from afor_trl.modules import make_afor_actor_critic
+from envs import CORRIDORS, Corridor, formation_offsets
+from envs.heuristics import Greedy, LeaderFollower
 
 __all__ = [
+    "LEARNED",
+    "METHODS",
+    "SCRIPTED",
+    "SEEDINGS",
     "SPLITS",
     "TEST_PRESETS",
-    "evaluate_cells",
+    "Method",
+    "ScriptedPolicy",
+    "episode_seed",
+    "evaluate",
+    "evaluate_cell",
     "formation_arg",
     "formation_template",
+    "load_method",
     "make_env",
+    "policy_method",
+    "run_test_cells",
+    "scripted_method",
     "split_seed",
+    "summarise",
     "test_cells",
     "user_corridor",
-    "write_test_report",
 ]
 
 # Offsets of the splits' seed blocks; validation keeps the offset that evaluations always used.
@@ -49,6 +88,18 @@ SPLITS = {"train": 0, "validation": 1_000_003, "test": 2_000_003}
 TASK_STRIDE = 10_000_000  # > the largest offset + MAX_SEED: task blocks do not overlap
 TEST_PRESETS = ("narrowing", "bridge", "curved")
 USER = "user"  # the test cell of user_corridor()
+LEARNED = ("afor", "bl", "dgnn")
+# Scripted controllers (envs.heuristics): L&F, the paper's baseline, and greedy, a reference
+# for the braking layer (every robot straight to its waypoint, no formation).
+SCRIPTED = {"lf": LeaderFollower, "greedy": Greedy}
+METHODS = (*LEARNED, *SCRIPTED)
+# shared: a cell's episodes depend on its corridor and team size only, so that every method,
+# formation and training seed meets the same corridors (comparisons); run: cell k of a list
+# gets a training run's own k-th test seed, as the run's end-of-run test (a run's report).
+SEEDINGS = ("shared", "run")
+_CORRIDOR_IDS = {name: k for k, name in enumerate(("narrowing", "bridge", "curved", "random"))}
+_CORRIDOR_IDS[USER] = 4
+_FILE_ID = 5
 
 
 def split_seed(split: str, seed: int, task: int = 0) -> int:
@@ -139,55 +190,244 @@ def test_cells(
     return [(c, f, n) for c in corridors for f in config.formation.names for n in sizes]
 
 
+def run_test_cells(config: Config) -> list[tuple[str, str, int]]:
+    """The cells of a training run's end-of-run test: :func:`test_cells` at the run's team
+    sizes and its ``train.test_team_sizes``."""
+    sizes = dict.fromkeys([*config.team_sizes, *(config.train.test_team_sizes or [])])
+    return test_cells(config, list(sizes))
+
+
+# ---------------------------------------------------------------------------------------------
+# Methods: the policies of one method's training seeds, or a scripted controller
+
+
+class ScriptedPolicy:
+    """A scripted controller ``controller(sim) -> action [B, n, 2]`` (``envs.heuristics``) as a
+    TensorDict policy of ``env``, usable wherever a trained actor is."""
+
+    def __init__(self, env: CorridorFormationEnv, controller: Callable) -> None:
+        self.env, self.controller = env, controller
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        td.set(self.env.action_key, self.controller(self.env.sim).to(td.device))
+        return td
+
+
+@dataclass
+class Method:
+    """The policies of one method: one actor per training seed (none for a scripted
+    controller), with the config they are executed with (:meth:`Config.executed`: the braking
+    layer they were selected with; scripted: the default config's simulator options)."""
+
+    name: str
+    config: Config
+    actors: list[nn.Module]
+    seeds: list[int]
+    paths: list[str]
+
+
+def _actor(config: Config, state: dict) -> nn.Module:
+    actor, _ = make_afor_actor_critic(make_env(config, 1, 0), **dataclasses.asdict(config.model))
+    actor.load_state_dict(state["actor"])
+    return actor.eval()
+
+
+_SEED_KEYS = ("seed", *RESUME_MAY_DIFFER)
+
+
+def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
+    """The policies of ``paths`` (the training seeds of one setting).
+
+    Raises:
+        ConfigError: a file that holds no policy, or policies trained with different setups
+            (other than the seed), or the same seed twice.
+    """
+    configs, actors, seeds = [], [], []
+    reference = None
+    for path in paths:
+        state = load_policy(path, device)
+        config = validate(config_with_overrides(state["config"], [f"device={device}"]))
+        flat = {k: v for k, v in _flatten(state["config"]).items() if k not in _SEED_KEYS}
+        if reference is None:
+            reference = (path, flat)
+        elif flat != reference[1]:
+            keys = sorted(
+                k for k in flat.keys() | reference[1].keys() if flat.get(k) != reference[1].get(k)
+            )
+            raise ConfigError(
+                f"checkpoints {reference[0]} and {path} were trained with different setups "
+                f"({', '.join(keys)}): a list of checkpoints is the training seeds of one method"
+            )
+        configs.append(config.executed())  # with the braking layer it was selected with
+        actors.append(_actor(config, state))
+        seeds.append(config.seed)
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"the checkpoints repeat a training seed: seeds {seeds}")
+    return Method(configs[0].algo.name, configs[0], actors, seeds, [str(p) for p in paths])
+
+
+def policy_method(actor: nn.Module, config: Config, path: str | Path = "") -> Method:
+    """One trained ``actor`` of ``config`` (a run's own policy) as a :class:`Method`, executed
+    as it was selected (:meth:`Config.executed`)."""
+    executed = config.executed()
+    return Method(executed.algo.name, executed, [actor], [config.seed], [str(path)] if path else [])
+
+
+def scripted_method(formation: str, n_robots: int, device: str = "cpu", name: str = "lf") -> Method:
+    """L&F (or ``name``, another scripted controller of :data:`SCRIPTED`) with the default
+    config's simulator options (those the policies train with), without the braking layer
+    (``env.safety="none"``, as in the paper; a :class:`Condition` may turn it on)."""
+    if name not in SCRIPTED:
+        raise ConfigError(f"{name!r} is not a scripted controller: one of {sorted(SCRIPTED)}")
+    base = "wedge" if is_file_spec(formation) else formation  # a file: passed to the env
+    config = validate(
+        compose_config([f"formation={base}", f"n_robots={n_robots}", f"device={device}"])
+    )
+    config.env.safety, config.env.eval_safety = "none", None
+    return Method(name, config, [], [], [])
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation: a method on a cell, one row of the schema
+
+
+def episode_seed(split: str, seed: int, corridor: str, n_robots: int) -> int:
+    """The seed of a cell's episodes under ``seeding="shared"``: the same for every method,
+    formation and training seed, different between corridors and team sizes."""
+    task = _CORRIDOR_IDS.get(corridor, _FILE_ID) * 8 + (n_robots - 2) % 8
+    return split_seed(split, seed, task)
+
+
+def _cell_env(
+    config: Config, cell: tuple[str, str, int], episodes: int, seed: int
+) -> CorridorFormationEnv:
+    corridor, formation, n = cell
+    try:
+        return make_env(config, episodes, seed, formation=formation, n_robots=n, corridor=corridor)
+    except FileSpecError as err:
+        raise ConfigError(str(err)) from None
+    except ValueError as err:
+        raise ConfigError(
+            f"cannot set up {n} robots in formation {formation!r} on corridor {corridor!r}: {err}"
+        ) from None
+
+
 @torch.no_grad()
-def evaluate_cells(
-    actor: nn.Module,
-    config: Config,
-    cells: Iterable[tuple[str, str, int]],
+def evaluate_cell(
+    method: Method,
+    cell: tuple[str, str, int],
     *,
-    episodes: int,
+    episodes: int = 100,
+    seed: int = 0,
     split: str = "test",
+    deltas: Sequence[float] = CFI_DELTAS,
     max_steps: int | None = None,
+    condition: Condition | None = None,
+    seeding: str = "shared",
+) -> tuple[dict[str, Any], Episodes]:
+    """Every policy of ``method`` (a scripted one: its controller) on ``episodes`` episodes of
+    ``cell = (corridor, formation, n_robots)``, deterministic, under ``condition``.
+
+    Args:
+        seed: of the episodes (``seeding="shared"``); with ``"run"`` each training seed's
+            policy meets its own run's test episodes of the cell (``split_seed(split,
+            train_seed, k)`` for the cell's index ``k`` in :func:`run_test_cells`, as the
+            run's end-of-run test).
+        max_steps: the episode limit; the method's ``env.max_steps`` by default.
+
+    Returns:
+        ``(row, episodes)``: the cell's row of :func:`summarise`, and the first policy's
+        :class:`~afor_trl.metrics.Episodes` (for plots).
+
+    Raises:
+        ConfigError: the cell cannot be set up (e.g. a world too small for the team), or
+            ``seeding="run"`` for a scripted controller (it has no training run) or for a
+            cell that is not among the run's test cells.
+    """
+    if seeding not in SEEDINGS:
+        raise ConfigError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
+    if seeding == "run" and not method.actors:
+        raise ConfigError(f"seeding=run needs trained policies; {method.name} has none")
+    condition = condition or Condition()
+    config = condition.config(method.config)
+    steps = config.env.max_steps if max_steps is None else max_steps
+    if seeding == "shared":
+        seeds = [episode_seed(split, seed, cell[0], cell[2])] * max(len(method.actors), 1)
+    else:
+        cells = run_test_cells(method.config)
+        if tuple(cell) not in cells:
+            raise ConfigError(
+                f"seeding=run: {tuple(cell)} is not among the runs' test cells {cells}"
+            )
+        index = cells.index(tuple(cell)) % MAX_TASKS
+        seeds = [split_seed(split, s, index) for s in method.seeds]
+    scores, first, env = [], None, None
+    for k, episode_seed_ in enumerate(seeds):
+        if env is None or seeds[k] != seeds[k - 1]:
+            env = _cell_env(config, cell, episodes, episode_seed_)
+        if method.actors:
+            policy = condition.policy(method.actors[k], env, learned=True)
+        else:
+            policy = condition.policy(ScriptedPolicy(env, SCRIPTED[method.name]()), env, False)
+        collected = collect_episodes(env, policy, episode_seed_, steps)
+        scores.append(episode_scores(collected, deltas))
+        first = collected if first is None else first
+    row = summarise(method, cell, scores, deltas)
+    row["episode_seed"] = seeds[0] if seeding == "shared" else seeds
+    row["condition"] = condition.describe(config)
+    row["safety"], row["drive"] = config.env.safety, config.env.drive
+    return row, first
+
+
+def evaluate(
+    method: Method, cells: Sequence[tuple[str, str, int]], **options: Any
 ) -> list[dict[str, Any]]:
-    """The deterministic policy ``actor`` on ``episodes`` episodes of each cell
-    ``(corridor, formation, n_robots)``, from ``split``'s seeds (cell ``k`` uses task index
-    ``k``, so cells draw different random corridors). Returns one row per cell: the cell,
-    ``episodes``, ``seed`` and :func:`afor_trl.metrics.episode_metrics`."""
-    max_steps = config.env.max_steps if max_steps is None else max_steps
-    rows = []
-    for k, (corridor, formation, n) in enumerate(cells):
-        seed = split_seed(split, config.seed, k % MAX_TASKS)
-        env = make_env(config, episodes, seed, formation=formation, n_robots=n, corridor=corridor)
-        offsets = formation_template(config, formation, n).to(env.device)
-        metrics = evaluate(env, actor, max_steps, torch.cdist(offsets, offsets), seed)
-        rows.append(
-            {
-                "corridor": corridor,
-                "formation": formation,
-                "n_robots": n,
-                "episodes": episodes,
-                "seed": seed,
-                **metrics,
-            }
-        )
-    return rows
+    """:func:`evaluate_cell` on each of ``cells``: their rows."""
+    return [evaluate_cell(method, cell, **options)[0] for cell in cells]
 
 
-def write_test_report(rows: list[dict[str, Any]], path: str | Path, title: str) -> None:
-    """``rows`` of :func:`evaluate_cells` as ``path`` (JSON) and the same name ``.md``."""
-    path = Path(path)
-    path.write_text(json.dumps(rows, indent=1))
-    lines = [
-        f"# {title}",
-        "",
-        "| corridor | formation | n | episodes | SR | team success | formation error (m) |",
-        "|---|---|---:|---:|---:|---:|---:|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['corridor']} | {r['formation']} | {r['n_robots']} | {r['episodes']} | "
-            f"{r['sr']:.3f} | {r['team_success']:.3f} | {r['formation_error']:.3f} |"
-        )
-    sr = [r["sr"] for r in rows]
-    lines += ["", f"Mean SR over the cells: {sum(sr) / len(sr):.3f}" if sr else "", ""]
-    path.with_suffix(".md").write_text("\n".join(lines))
+def summarise(
+    method: Method,
+    cell: tuple[str, str, int],
+    scores: list[dict[str, Tensor]],
+    deltas: Sequence[float] = CFI_DELTAS,
+) -> dict[str, Any]:
+    """One row of the schema from the per-episode ``scores`` of each training seed
+    (:func:`afor_trl.metrics.episode_scores`): means with 95 % intervals of a two-stage
+    bootstrap over training seeds and episodes (:func:`~afor_trl.metrics.bootstrap_ci`);
+    ``sr`` (robots at their goal with no collision event) and ``team_sr`` (episodes in which
+    every robot is) in percent, ``cfi`` ×100 by δ, the oscillation figures, ``formation_error``
+    (m, over every episode step, without an interval), ``episode_steps``, and each seed's
+    means (``per_seed``)."""
+
+    def stat(key: str, scale: float = 1.0) -> tuple[float, list[float]]:
+        mean, (lo, hi) = bootstrap_ci([s[key] for s in scores])
+        return mean * scale, [lo * scale, hi * scale]
+
+    corridor, formation, n = cell
+    row: dict[str, Any] = {
+        "method": method.name,
+        "formation": formation,
+        "corridor": corridor if corridor in CORRIDORS or corridor == USER else str(corridor),
+        "n_robots": n,
+        "train_seeds": list(method.seeds),
+        "episodes": int(scores[0]["sr"].numel()),
+    }
+    row["sr"], row["sr_ci"] = stat("sr", 100)
+    row["team_sr"], row["team_sr_ci"] = stat("team_sr", 100)
+    row["cfi"], row["cfi_ci"] = {}, {}
+    for d in deltas:
+        row["cfi"][f"{d:g}"], row["cfi_ci"][f"{d:g}"] = stat(f"cfi/{d:g}", 100)
+    for key in ("osc_accel", "osc_reversals", "path_efficiency"):
+        row[key], row[f"{key}_ci"] = stat(key)
+    steps = torch.cat([s["steps"] for s in scores]).double()
+    error = torch.cat([s["formation_error"] for s in scores]).double()
+    row["formation_error"] = ((error * steps).sum() / steps.sum()).item()
+    row["episode_steps"] = steps.mean().item()
+    row["per_seed"] = {
+        key: [s[key].nanmean().item() * scale for s in scores]
+        for key, scale in (("sr", 100), ("team_sr", 100), (f"cfi/{deltas[0]:g}", 100))
+    }
+    row["per_seed"]["osc_accel"] = [s["osc_accel"].nanmean().item() for s in scores]
+    row["checkpoints"] = list(method.paths)
+    return row

@@ -1,24 +1,25 @@
-"""The paper's experiments in one command: Table I and the team-size study (SPEC §5–7).
+"""Every study of this project from one command and one config each (``conf/tools/experiment/``).
 
-    python -m afor_trl.experiments experiment=table1 source=checkpoints   # minutes on a CPU
-    python -m afor_trl.experiments experiment=team_sizes source=checkpoints
+    python -m afor_trl.experiments experiment=table1              # minutes on a CPU
+    python -m afor_trl.experiments experiment=generalisation
     python -m afor_trl.experiments experiment=table1 source=train out=outputs/table1
 
-- ``table1``: AFOR, BL, DGNN and L&F × circle, wedge and line, 5 robots, on ``narrowing`` (the
-  paper's corridor) and on held-out ``random`` corridors (our extension): SR, team SR, CFI at
-  δ ∈ {0.5, 0.3, 0.1, 0.03} and the oscillation figures, with the paper's numbers beside ours
-  and a plain verdict on each of its claims.
-- ``team_sizes``: AFOR's wedge at n = 3, 5, 7, 9, CFI against δ, one curve per size.
+An experiment is methods × formations × corridors × team sizes × conditions
+(:class:`~afor_trl.conditions.Condition`: the braking layer, the robots' drive, noise, a stalled
+robot, decentralised execution), each cell evaluated by
+:func:`afor_trl.evaluation.evaluate_cell` and reported in one schema. The studies:
+``table1`` (the paper's Table I, with its numbers and a verdict on its claims), ``team_sizes``
+(AFOR's wedge at n = 3-9, CFI against δ), ``generalisation`` (the default recipe's policies on
+held-out corridors and team sizes), ``braking_layer`` (every method with and without it),
+``robustness``, ``decentralised`` and ``differential_drive``.
 
-Each learned method is the generalising recipe (``python -m afor_trl.train algo=<m>
-formation=<f> seed=<s>``: random corridors, n = 3, 5, 7, 9) over ``train_seeds``. With
-``source=checkpoints`` the policy files of ``checkpoints`` are evaluated as they are (a missing
-one is reported, never invented); with ``source=train`` the missing ones are trained first,
-into ``out/runs/``, and exported to ``out/checkpoints/``. Every method and seed meets the same
-episodes (:func:`afor_trl.evaluate.episode_seed`). Writes ``out/<experiment>.json`` (a list of
-rows: ``method, formation, corridor, n_robots, train_seeds, episodes, sr, sr_ci, team_sr, cfi,
-cfi_ci, osc_accel, osc_reversals, path_efficiency`` and their intervals; SR and CFI in percent),
-``out/<experiment>.md`` and the figures.
+Each learned method is a recipe's policies over ``train_seeds``, found in ``checkpoints`` (its
+policy files trained on ``random`` corridors for one formation). With ``source=checkpoints``
+they are evaluated as they are (a missing one is reported, never invented); with
+``source=train`` the missing ones are trained first (``python -m afor_trl.train algo=<m>
+formation=<f> seed=<s> <train_overrides>``), into ``out/runs/``, and exported to
+``out/checkpoints/``. Writes ``out/<name>.json`` (a list of rows of
+:func:`afor_trl.evaluation.summarise`), ``out/<name>.md`` and the figures.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -38,6 +38,7 @@ from typing import Any
 import hydra
 import torch
 from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from afor_trl.checkpoint import (
@@ -48,128 +49,140 @@ from afor_trl.checkpoint import (
     policy_of,
     save_checkpoint,
 )
-from afor_trl.config import MAX_SEED, ConfigError, config_dir, config_with_overrides, validate
-from afor_trl.evaluate import (
+from afor_trl.conditions import Condition
+from afor_trl.config import (
+    MAX_ROBOTS,
+    MAX_SEED,
+    ConfigError,
+    config_dir,
+    config_with_overrides,
+    validate,
+)
+from afor_trl.evaluate import run_tool
+from afor_trl.evaluation import (
     LEARNED,
     METHODS,
     SCRIPTED,
+    SEEDINGS,
+    SPLITS,
+    USER,
     Method,
-    episode_seed,
-    evaluate_method,
-    format_ci,
-    lf_method,
+    evaluate_cell,
     load_method,
-    run_tool,
-    summarise,
+    scripted_method,
 )
 from afor_trl.metrics import CFI_DELTAS, Episodes
+from afor_trl.plots import plot_methods, plot_team_sizes
+from afor_trl.reports import code_version, study_markdown, table1_markdown, team_sizes_markdown
 from afor_trl.train import TEST_METRICS_NAME
 from envs import CORRIDORS, FORMATIONS
 
 __all__ = [
-    "EXPERIMENTS",
-    "PAPER_TABLE1",
+    "REPORTS",
     "ExperimentsConfig",
+    "experiments_config",
     "export_run",
     "find_policies",
     "policy_name",
-    "shipped_method",
+    "recipe_method",
     "run",
 ]
 
 log = logging.getLogger(__name__)
 
-EXIT_BAD_CONFIG = 2
-EXPERIMENTS = {
-    "table1": {
-        "methods": [*LEARNED, "lf"],  # the paper's four
-        "formations": ["circle", "wedge", "line"],
-        "corridors": ["narrowing", "random"],
-        "sizes": [5],
-    },
-    "team_sizes": {
-        "methods": ["afor"],
-        "formations": ["wedge"],
-        "corridors": ["narrowing", "random"],
-        "sizes": [3, 5, 7, 9],
-    },
-}
-# The paper's Table I (Gazebo, 5 robots, one run per cell; SPEC §7): SR and CFI at δ = 0.5,
-# 0.3, 0.1, 0.03, under the paper's own CFI (ours is SPEC §6's: compare rankings, not digits).
-PAPER_TABLE1 = {
-    ("lf", "circle"): (80, (75.1, 69.1, 70.1, 66.0)),
-    ("lf", "wedge"): (60, (81.4, 68.3, 66.7, 62.9)),
-    ("lf", "line"): (60, (63.8, 59.9, 55.6, 55.6)),
-    ("dgnn", "circle"): (100, (60.4, 59.3, 58.9, 58.9)),
-    ("dgnn", "wedge"): (60, (47.9, 44.9, 42.3, 41.9)),
-    ("dgnn", "line"): (100, (27.9, 22.1, 20.2, 20.2)),
-    ("bl", "circle"): (100, (84.5, 84.1, 80.5, 79.9)),
-    ("bl", "wedge"): (100, (86.5, 76.5, 68.2, 66.7)),
-    ("bl", "line"): (100, (82.9, 81.7, 64.3, 64.4)),
-    ("afor", "circle"): (100, (92.9, 90.9, 90.4, 88.7)),
-    ("afor", "wedge"): (100, (91.4, 91.8, 90.4, 88.0)),
-    ("afor", "line"): (100, (88.6, 84.5, 85.1, 72.9)),
-}
+REPORTS = {"table1": table1_markdown, "team_sizes": team_sizes_markdown, "study": study_markdown}
 RECIPE_CORRIDOR = "random"  # the learned methods' training corridors (the generalising recipe)
 
 
 @dataclass
 class ExperimentsConfig:
-    """``conf/tools/experiments.yaml``: the keys of ``python -m afor_trl.experiments``."""
+    """``conf/tools/experiments.yaml`` and an ``experiment/<name>.yaml``: the keys of
+    ``python -m afor_trl.experiments``."""
 
-    experiment: str = "table1"  # table1 | team_sizes
+    name: str = "table1"  # the experiment (its files: out/<name>.json, .md)
+    title: str = ""
+    description: str = ""  # the question the report answers, its first paragraph
+    report: str = "study"  # table1 | team_sizes | study (REPORTS)
+    methods: list[str] = field(default_factory=lambda: ["afor"])
+    formations: list[str] = field(default_factory=lambda: ["wedge"])
+    corridors: list[str] = field(default_factory=lambda: ["narrowing", "random"])
+    sizes: list[int] = field(default_factory=lambda: [5])
+    conditions: list[Condition] = field(default_factory=lambda: [Condition()])
+    seeding: str = "shared"  # shared | run (afor_trl.evaluation.SEEDINGS)
+    split: str = "test"
     source: str = "checkpoints"  # checkpoints: evaluate what is there; train: train the rest
     checkpoints: str = "checkpoints/no_layer"  # folder of policy files
     out: str = "outputs/experiments"
     episodes: int = 100  # per cell and training seed
-    seed: int = 0  # of the episodes
+    seed: int = 0  # of the episodes (seeding=shared)
     train_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
-    # null: the experiment's own (EXPERIMENTS)
-    methods: list[str] | None = None
-    formations: list[str] | None = None
-    corridors: list[str] | None = None
-    sizes: list[int] | None = None
-    train_overrides: list[str] = field(default_factory=list)  # for the runs of source=train
+    train_overrides: list[str] = field(default_factory=list)  # of the runs of source=train
     plots: bool = True
     device: str = "cpu"
     threads: int = 1
 
     def __post_init__(self) -> None:
-        if self.experiment not in EXPERIMENTS:
-            raise ValueError(
-                f"experiment must be one of {sorted(EXPERIMENTS)}, got {self.experiment!r}"
-            )
+        if self.report not in REPORTS:
+            raise ValueError(f"report must be one of {sorted(REPORTS)}, got {self.report!r}")
         if self.source not in ("checkpoints", "train"):
             raise ValueError(f"source must be checkpoints or train, got {self.source!r}")
+        if self.seeding not in SEEDINGS:
+            raise ValueError(f"seeding must be one of {SEEDINGS}, got {self.seeding!r}")
+        if self.split not in SPLITS or self.split == "train":
+            raise ValueError(f"split must be validation or test, got {self.split!r}")
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if not self.train_seeds or len(set(self.train_seeds)) != len(self.train_seeds):
             raise ValueError(f"train_seeds must be distinct seeds, got {self.train_seeds}")
         if any(not 0 <= s < MAX_SEED for s in self.train_seeds):
             raise ValueError(f"train_seeds must lie in [0, {MAX_SEED}), got {self.train_seeds}")
+        if not 0 <= self.seed < MAX_SEED:
+            raise ValueError(f"seed must be in [0, {MAX_SEED}), got {self.seed}")
         if not self.deltas or any(not d > 0 for d in self.deltas):
             raise ValueError(f"deltas must be positive (m), got {list(self.deltas)}")
-        spec = EXPERIMENTS[self.experiment]
-        self.methods = list(self.methods or spec["methods"])
-        self.formations = list(self.formations or spec["formations"])
-        self.corridors = list(self.corridors or spec["corridors"])
-        self.sizes = list(self.sizes or spec["sizes"])
         for name, values, allowed in (
             ("methods", self.methods, METHODS),
             ("formations", self.formations, tuple(FORMATIONS)),
-            ("corridors", self.corridors, tuple(CORRIDORS)),
+            ("corridors", self.corridors, (*CORRIDORS, USER)),
         ):
             bad = [v for v in values if v not in allowed]
-            if bad:
-                raise ValueError(f"{name}: {bad} not among {list(allowed)}")
-        if any(not 2 <= n <= 16 for n in self.sizes):
-            raise ValueError(f"sizes must be team sizes in [2, 16], got {self.sizes}")
+            if bad or not values:
+                raise ValueError(f"{name}: {bad or 'none'} not among {list(allowed)}")
+        if not self.sizes or any(not 2 <= n <= MAX_ROBOTS for n in self.sizes):
+            raise ValueError(f"sizes must be team sizes in [2, {MAX_ROBOTS}], got {self.sizes}")
+        if not self.conditions:
+            raise ValueError("conditions must list at least one condition ({} : as trained)")
+        if self.seeding == "run" and any(m in SCRIPTED for m in self.methods):
+            raise ValueError("seeding=run evaluates training runs: it takes no scripted method")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
 
+    def command(self) -> str:
+        """The command line that makes this experiment (its Hydra overrides, when run so)."""
+        overrides = [f"experiment={self.name}"]
+        if HydraConfig.initialized():
+            overrides = list(HydraConfig.get().overrides.task) or overrides
+        return "python -m afor_trl.experiments " + " ".join(overrides)
+
 
 ConfigStore.instance().store(name="experiments_schema", node=ExperimentsConfig)
+
+
+def experiments_config(overrides: Sequence[str] = ()) -> ExperimentsConfig:
+    """The config of ``python -m afor_trl.experiments <overrides>``, composed and validated
+    (for the Python API and tests)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(config_dir() / "tools"), version_base=None):
+        cfg = compose("experiments", overrides=list(overrides))
+    try:
+        return OmegaConf.to_object(cfg)
+    except ValueError as err:
+        raise ConfigError(f"invalid experiments config: {err}") from None
 
 
 def policy_name(method: str, formation: str, sizes: Sequence[int], corridor: str, seed: int) -> str:
@@ -178,11 +191,13 @@ def policy_name(method: str, formation: str, sizes: Sequence[int], corridor: str
 
 
 def find_policies(folders: Sequence[Path]) -> dict[tuple[str, str, int], list[Path]]:
-    """The recipe's policy files in ``folders``, by ``(method, formation, seed)``: those
-    trained on ``random`` corridors for a single formation."""
+    """The recipe's policies in ``folders``, by ``(method, formation, seed)``: those trained
+    on ``random`` corridors for a single formation, as policy files (``*.pt``) or as training
+    runs' ``best_checkpoint.pt`` (a folder of run directories, e.g. a sweep's)."""
     found: dict[tuple[str, str, int], list[Path]] = {}
     for folder in folders:
-        for path in sorted(Path(folder).glob("*.pt")):
+        paths = [*Path(folder).glob("*.pt"), *Path(folder).glob(f"*/{BEST_CHECKPOINT_NAME}")]
+        for path in sorted(p for p in paths if p.name != CHECKPOINT_NAME):
             try:
                 state = load_policy(path, "cpu")
             except ConfigError as err:
@@ -238,9 +253,7 @@ def export_run(run_dir: Path, folder: Path, **notes: Any) -> dict[str, Any]:
     return entry
 
 
-def shipped_method(
-    method: str, formation: str, folder: str | Path = "checkpoints/no_layer"
-) -> Method | None:
+def recipe_method(method: str, formation: str, folder: str | Path) -> Method | None:
     """Every training seed of ``method``'s recipe policies for ``formation`` in ``folder``
     (:func:`find_policies`), as one :class:`Method`; ``None`` when there is none."""
     found = find_policies([Path(folder)])
@@ -252,16 +265,7 @@ def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: 
     """Trains one missing policy with the recipe (a subprocess, as a user would run it) and
     exports its best checkpoint (chosen on the validation split) to ``out/checkpoints``."""
     run_dir = out / "runs" / f"{method}_{formation}_s{seed}"
-    # The paper's setting: no braking layer in training, selection or test (the default
-    # recipe has one), as for L&F; the user's train_overrides come last and may turn it on.
-    overrides = [
-        f"algo={method}",
-        f"formation={formation}",
-        f"seed={seed}",
-        "env.safety=none",
-        "env.eval_safety=null",
-        *cfg.train_overrides,
-    ]
+    overrides = [f"algo={method}", f"formation={formation}", f"seed={seed}", *cfg.train_overrides]
     command = [sys.executable, "-m", "afor_trl.train", *overrides, f"hydra.run.dir={run_dir}"]
     finished = all((run_dir / name).is_file() for name in (BEST_CHECKPOINT_NAME, TEST_METRICS_NAME))
     if not finished:
@@ -274,26 +278,9 @@ def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: 
         run_dir,
         out / "checkpoints",
         command="python -m afor_trl.train " + " ".join(overrides),
-        code_version=_code_version(),
+        code_version=code_version(),
     )
     return out / "checkpoints" / entry["file"]
-
-
-def _code_version() -> str:
-    """The git commit of the source tree, when it is a checkout (else the package version)."""
-    try:
-        done = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        return done.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        from importlib.metadata import version
-
-        return f"afor_trl {version('afor_trl')}"
 
 
 def _methods(cfg: ExperimentsConfig, out: Path) -> tuple[dict[tuple[str, str], Method], list[str]]:
@@ -314,7 +301,54 @@ def _methods(cfg: ExperimentsConfig, out: Path) -> tuple[dict[tuple[str, str], M
                     missing.append(f"{m} {f} seed {s}")
             if paths:
                 methods[(m, f)] = load_method(paths, cfg.device)
+    for (m, f), method in methods.items():
+        for n in cfg.sizes:
+            if n not in method.config.team_sizes:
+                log.warning("%s's %s policies never trained with %d robots", m, f, n)
     return methods, missing
+
+
+def _evaluate_all(
+    cfg: ExperimentsConfig, methods: dict[tuple[str, str], Method]
+) -> tuple[list[dict[str, Any]], dict[tuple, Episodes]]:
+    """Every cell × method × condition of ``cfg``: the rows, and the first episodes of each
+    method and cell (for the figures)."""
+    rows, shown = [], {}
+    for corridor in cfg.corridors:
+        for formation in cfg.formations:
+            for n in cfg.sizes:
+                for m in cfg.methods:
+                    if m in SCRIPTED:
+                        method = scripted_method(formation, n, cfg.device, m)
+                    else:
+                        method = methods.get((m, formation))
+                    if method is None:
+                        continue
+                    for condition in cfg.conditions:
+                        row, episodes = evaluate_cell(
+                            method,
+                            (corridor, formation, n),
+                            episodes=cfg.episodes,
+                            seed=cfg.seed,
+                            split=cfg.split,
+                            deltas=cfg.deltas,
+                            condition=condition,
+                            seeding=cfg.seeding,
+                        )
+                        rows.append(row)
+                        shown.setdefault((m, formation, corridor, n), episodes)
+                        log.info(
+                            "%s %s %s n=%d (%s): SR %.1f, CFI(%g) %.1f",
+                            m,
+                            formation,
+                            corridor,
+                            n,
+                            row["condition"],
+                            row["sr"],
+                            cfg.deltas[0],
+                            row["cfi"][f"{cfg.deltas[0]:g}"],
+                        )
+    return rows, shown
 
 
 def run(cfg: ExperimentsConfig, out: Path) -> list[dict[str, Any]]:
@@ -325,264 +359,17 @@ def run(cfg: ExperimentsConfig, out: Path) -> list[dict[str, Any]]:
     methods, missing = _methods(cfg, out)
     if missing:
         log.warning("no policy file for: %s (use source=train)", "; ".join(missing))
-    for (m, f), method in methods.items():
-        for n in cfg.sizes:
-            if n not in method.config.team_sizes:
-                log.warning("%s's %s policies never trained with %d robots", m, f, n)
-    rows, shown = [], {}
-    for corridor in cfg.corridors:
-        for formation in cfg.formations:
-            for n in cfg.sizes:
-                for m in cfg.methods:
-                    method = (
-                        lf_method(formation, n, cfg.device, m)
-                        if m in SCRIPTED
-                        else methods.get((m, formation))
-                    )
-                    if method is None:
-                        continue
-                    scores, episodes = evaluate_method(
-                        method,
-                        formation,
-                        corridor,
-                        n,
-                        episodes=cfg.episodes,
-                        seed=cfg.seed,
-                        deltas=cfg.deltas,
-                    )
-                    seed = episode_seed("test", cfg.seed, corridor, n)
-                    rows.append(summarise(method, formation, corridor, n, scores, cfg.deltas, seed))
-                    shown[(m, formation, corridor, n)] = episodes
-                    r = rows[-1]
-                    log.info(
-                        "%s %s %s n=%d: SR %.1f, CFI(%g) %.1f",
-                        m,
-                        formation,
-                        corridor,
-                        n,
-                        r["sr"],
-                        cfg.deltas[0],
-                        r["cfi"][f"{cfg.deltas[0]:g}"],
-                    )
+    rows, shown = _evaluate_all(cfg, methods)
     seconds = time.perf_counter() - tick
-    (out / f"{cfg.experiment}.json").write_text(json.dumps(rows, indent=1))
-    if cfg.experiment == "table1":
-        text = table1_markdown(rows, cfg, missing, seconds)
-        if cfg.plots:
-            for formation in cfg.formations:
-                plot_methods(shown, formation, cfg, out / f"table1_trajectories_{formation}.png")
-    else:
-        text = team_sizes_markdown(rows, cfg, missing, seconds)
-        if cfg.plots:
-            plot_team_sizes(rows, cfg, out / "team_sizes.png")
-    (out / f"{cfg.experiment}.md").write_text(text)
-    log.info("%d cells in %.0f s; wrote %s", len(rows), seconds, out)
+    (out / f"{cfg.name}.json").write_text(json.dumps(rows, indent=1))
+    (out / f"{cfg.name}.md").write_text(REPORTS[cfg.report](rows, cfg, missing, seconds))
+    if cfg.plots and cfg.report == "table1":
+        for formation in cfg.formations:
+            plot_methods(shown, formation, cfg, out / f"{cfg.name}_trajectories_{formation}.png")
+    elif cfg.plots and cfg.report == "team_sizes":
+        plot_team_sizes(rows, cfg, out / f"{cfg.name}.png")
+    log.info("%d rows in %.0f s; wrote %s", len(rows), seconds, out)
     return rows
-
-
-def _machine(cfg: ExperimentsConfig) -> str:
-    where = cfg.device
-    if where.startswith("cuda"):
-        where = torch.cuda.get_device_name(torch.device(where))
-    return (
-        f"{platform.machine()} CPU, {os.cpu_count()} cores, {cfg.threads} torch thread(s), "
-        f"{where}; torch {torch.__version__}"
-    )
-
-
-def _header(cfg: ExperimentsConfig, missing: list[str], seconds: float) -> list[str]:
-    lines = [
-        f"Date {time.strftime('%Y-%m-%d')}; machine: {_machine(cfg)}; code {_code_version()[:12]}.",
-        "",
-        f"Command: `python -m afor_trl.experiments experiment={cfg.experiment} "
-        f"source={cfg.source}`; {cfg.episodes} test-split episodes per cell and training seed "
-        f"(the same episodes for every method), deterministic policies; evaluation took "
-        f"{seconds / 60:.1f} min. Means with 95 % intervals of a two-stage bootstrap over "
-        "training seeds and episodes. SR: robots at their goal with no collision; CFI: SPEC §6 "
-        "(×100), read beside SR, since a team that never moves keeps its shape. accel: mean "
-        "‖Δv‖/dt (m/s²); reversals: lateral velocity sign changes per robot-second; path eff.: "
-        "straight distance / path length of the robots that arrived. A row of fewer than "
-        "three training seeds holds less of the spread between training runs (one seed: none, "
-        "its interval is over episodes only), so its interval understates the uncertainty.",
-        "",
-    ]
-    if missing:
-        lines += [f"**Missing policies** (not evaluated): {'; '.join(missing)}.", ""]
-    return lines
-
-
-def _overlap(a: Sequence[float], b: Sequence[float]) -> bool:
-    return not (a[1] < b[0] or b[1] < a[0])
-
-
-def claims(rows: list[dict[str, Any]], deltas: Sequence[float]) -> list[str]:
-    """The paper's claims (a) and (b) checked on ``rows``: AFOR's CFI above every other
-    method's at every δ, and AFOR's acceleration below BL's, each cell by cell; a difference
-    counts only where the 95 % intervals do not overlap."""
-    lines = []
-    by = {(r["method"], r["formation"], r["corridor"], r["n_robots"]): r for r in rows}
-    for (m, f, c, n), afor in sorted(by.items()):
-        if m != "afor":
-            continue
-        verdicts = []
-        for other in ("bl", "dgnn", "lf"):
-            r = by.get((other, f, c, n))
-            if r is None:
-                continue
-            ds = [f"{d:g}" for d in deltas]
-            above = [d for d in ds if afor["cfi_ci"][d][0] > r["cfi_ci"][d][1]]
-            below = [d for d in ds if afor["cfi_ci"][d][1] < r["cfi_ci"][d][0]]
-            seeds = len(r.get("train_seeds", [])) if "train_seeds" in r else None
-            few = (
-                f" ({other}: {seeds} training seed{'s' * (seeds != 1)})"
-                if seeds and seeds < 3
-                else ""
-            )
-            if len(above) == len(deltas):
-                verdicts.append(f"CFI above {other} at every δ: **holds**{few}")
-            else:
-                verdicts.append(
-                    f"CFI above {other} at every δ: **does not hold** (clearly above at δ = "
-                    f"{', '.join(above) or 'none'}; clearly below at {', '.join(below) or 'none'})"
-                    + few
-                )
-        bl = by.get(("bl", f, c, n))
-        if bl is not None:
-            if afor["osc_accel_ci"][1] < bl["osc_accel_ci"][0]:
-                verdicts.append("less acceleration than BL: **holds**")
-            elif _overlap(afor["osc_accel_ci"], bl["osc_accel_ci"]):
-                verdicts.append("less acceleration than BL: **not shown** (intervals overlap)")
-            else:
-                verdicts.append("less acceleration than BL: **does not hold** (AFOR's is higher)")
-        sr = "SR 100 %: " + (
-            "**holds**" if afor["sr"] >= 100 else f"**does not hold** ({afor['sr']:.1f} %)"
-        )
-        lines.append(f"- {f}, {c}, n = {n}: {sr}; " + "; ".join(verdicts) + ".")
-    return lines
-
-
-def table1_markdown(
-    rows: list[dict[str, Any]], cfg: ExperimentsConfig, missing: list[str], seconds: float
-) -> str:
-    ds = [f"{d:g}" for d in cfg.deltas]
-    lines = ["# Table I: methods × formations, 5 robots", "", *_header(cfg, missing, seconds)]
-    for corridor in cfg.corridors:
-        paper = corridor == "narrowing" and ds == ["0.5", "0.3", "0.1", "0.03"]
-        title = "the paper's corridor" if corridor == "narrowing" else "held-out corridors"
-        head = (
-            "| formation | method | seeds | SR % | team SR % | "
-            + " | ".join(f"CFI δ={d}" for d in ds)
-            + " | accel | reversals | path eff. |"
-            + (" paper SR | paper CFI .5/.3/.1/.03 |" if paper else "")
-        )
-        lines += [f"## `{corridor}` ({title})", "", head, "|" + "---|" * (head.count("|") - 1)]
-        for r in (r for r in rows if r["corridor"] == corridor):
-            cells = [
-                r["formation"],
-                r["method"],
-                str(len(r["train_seeds"]) or "–"),
-                format_ci(r["sr"], r["sr_ci"]),
-                format_ci(r["team_sr"], r["team_sr_ci"]),
-                *(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds),
-                format_ci(r["osc_accel"], r["osc_accel_ci"], 3),
-                format_ci(r["osc_reversals"], r["osc_reversals_ci"], 3),
-                format_ci(r["path_efficiency"], r["path_efficiency_ci"], 3),
-            ]
-            if paper:
-                sr, cfi = PAPER_TABLE1[(r["method"], r["formation"])]
-                cells += [str(sr), "/".join(map(str, cfi))]
-            lines.append("| " + " | ".join(cells) + " |")
-        lines.append("")
-    lines += ["## The paper's claims, cell by cell", "", *claims(rows, cfg.deltas), ""]
-    return "\n".join(lines)
-
-
-def team_sizes_markdown(
-    rows: list[dict[str, Any]], cfg: ExperimentsConfig, missing: list[str], seconds: float
-) -> str:
-    ds = [f"{d:g}" for d in cfg.deltas]
-    lines = ["# Team sizes: CFI against δ", "", *_header(cfg, missing, seconds)]
-    head = (
-        "| method | formation | corridor | n | seeds | SR % | team SR % | "
-        + " | ".join(f"CFI δ={d}" for d in ds)
-        + " | accel | reversals |"
-    )
-    lines += [head, "|" + "---|" * (head.count("|") - 1)]
-    for r in rows:
-        lines.append(
-            f"| {r['method']} | {r['formation']} | {r['corridor']} | {r['n_robots']} | "
-            f"{len(r['train_seeds']) or '–'} | {format_ci(r['sr'], r['sr_ci'])} | "
-            f"{format_ci(r['team_sr'], r['team_sr_ci'])} | "
-            + " | ".join(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds)
-            + f" | {format_ci(r['osc_accel'], r['osc_accel_ci'], 3)} | "
-            f"{format_ci(r['osc_reversals'], r['osc_reversals_ci'], 3)} |"
-        )
-    lines += [
-        "",
-        "Goals (issue 10): CFI (δ = 0.5) ≥ 90 at n = 3 and ≥ 80 at n = 9, SR ≥ 95 % throughout; "
-        "the paper's Fig. 7: n = 3 keeps > 90 % CFI, n = 9 at least 80 %.",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def plot_methods(
-    shown: dict[tuple, Episodes], formation: str, cfg: ExperimentsConfig, path: Path
-) -> None:
-    """One episode per method (columns) and corridor (rows), the same episode for each, in
-    the style of the paper's Fig. 5."""
-    from matplotlib.figure import Figure
-
-    from afor_trl.evaluate import draw_episode
-
-    keys = [(m, c) for c in cfg.corridors for m in cfg.methods]
-    keys = [(m, c) for m, c in keys if (m, formation, c, cfg.sizes[0]) in shown]
-    if not keys:
-        return
-    cols = len([m for m in cfg.methods if any(k[0] == m for k in keys)])
-    rows_ = len(cfg.corridors)
-    fig = Figure(figsize=(3.0 * cols, 4.6 * rows_))
-    axes = fig.subplots(rows_, cols, squeeze=False)
-    methods = [m for m in cfg.methods if any(k[0] == m for k in keys)]
-    for a, c in enumerate(cfg.corridors):
-        for b, m in enumerate(methods):
-            ax = axes[a][b]
-            episodes = shown.get((m, formation, c, cfg.sizes[0]))
-            if episodes is None:
-                ax.set_axis_off()
-                continue
-            draw_episode(episodes, 0, ax, f"{m}, {c}")
-    fig.suptitle(f"{formation} of {cfg.sizes[0]}: the first test episode per method", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-
-
-def plot_team_sizes(rows: list[dict[str, Any]], cfg: ExperimentsConfig, path: Path) -> None:
-    """CFI against δ, one curve per team size (with its 95 % band), a panel per corridor."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(4.2 * len(cfg.corridors), 3.4))
-    axes = fig.subplots(1, len(cfg.corridors), squeeze=False)[0]
-    ds = [f"{d:g}" for d in cfg.deltas]
-    for ax, corridor in zip(axes, cfg.corridors, strict=True):
-        for r in (r for r in rows if r["corridor"] == corridor):
-            mean = [r["cfi"][d] for d in ds]
-            lo = [r["cfi_ci"][d][0] for d in ds]
-            hi = [r["cfi_ci"][d][1] for d in ds]
-            label = f"{r['method']} n={r['n_robots']} (SR {r['sr']:.0f} %)"
-            (line,) = ax.plot(cfg.deltas, mean, marker="o", label=label)
-            ax.fill_between(cfg.deltas, lo, hi, color=line.get_color(), alpha=0.2)
-        ax.set_xscale("log")
-        ax.set_xticks(list(cfg.deltas), [f"{d:g}" for d in cfg.deltas])
-        ax.minorticks_off()
-        ax.set_xlabel("δ (m)")
-        ax.set_ylabel("CFI (×100)")
-        ax.set_ylim(0, 100)
-        ax.set_title(corridor, fontsize=9)
-        ax.legend(fontsize=7)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
 
 
 @hydra.main(config_path=str(config_dir() / "tools"), config_name="experiments", version_base=None)

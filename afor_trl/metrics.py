@@ -1,4 +1,5 @@
-"""Episode metrics of SPEC §6 on ``CorridorFormationEnv`` data, and the evaluation rollout.
+"""Episode metrics of docs/definitions.md §6 on ``CorridorFormationEnv`` data: success,
+formation error, CFI, oscillation, whole-episode collection and bootstrap intervals.
 
 - SR: the fraction of robots that reach their goal within the episode with no collision event
   (robot–robot or robot–wall) in it; team success: every robot of the episode succeeds.
@@ -148,7 +149,7 @@ def evaluate(
 
 
 # ---------------------------------------------------------------------------------------------
-# Formation integrity (CFI) and oscillation, SPEC §6, on whole episodes
+# Formation integrity (CFI) and oscillation, docs/definitions.md §6, on whole episodes
 
 
 def shape_integrity(position: Tensor, template: Tensor) -> Tensor:
@@ -170,7 +171,7 @@ def shape_integrity(position: Tensor, template: Tensor) -> Tensor:
 
 def template_width(template: Tensor) -> float:
     """``W*``: the template's extent (centre to centre) across the direction of travel (the
-    team frame's x axis, SPEC §3)."""
+    team frame's x axis, docs/definitions.md §3)."""
     return float(template[:, 0].max() - template[:, 0].min())
 
 
@@ -213,7 +214,7 @@ def cfi(
     deltas: Sequence[float] = CFI_DELTAS,
     beta: float = 0.5,
 ) -> dict[float, Tensor]:
-    """The contextual formation integrity of SPEC §6 of each episode, in [0, 1].
+    """The contextual formation integrity of docs/definitions.md §6 of each episode, in [0, 1].
 
     Per step: ``W_t`` the team's width (centre to centre) on the corridor's lateral axis at its
     centroid; the target ``T_t = min(W*, w_t − 2·(2r))`` (the template's width, or the usable
@@ -264,7 +265,7 @@ def oscillation(
     dt: float,
     deadband: float = REVERSAL_DEADBAND,
 ) -> dict[str, Tensor]:
-    """The oscillation figures of SPEC §6 of each episode, from the positions alone.
+    """The oscillation figures of docs/definitions.md §6 of each episode, from the positions alone.
 
     Velocities are the realised ones, ``v_t = (p_t − p_{t−1})/dt`` (a blocked move is a
     stop). Over the episode's steps (``valid``):
@@ -440,9 +441,10 @@ def collect_episodes(
 
 
 def episode_scores(episodes: Episodes, deltas: Sequence[float] = CFI_DELTAS) -> dict[str, Tensor]:
-    """Every figure of SPEC §6 for each episode, ``[E]`` each: ``sr`` (the fraction of its
-    robots that succeed), ``team_sr`` (1 where all do), ``formation_error`` (m, mean over
-    steps), ``cfi/<δ>`` (:func:`cfi`) and the :func:`oscillation` figures."""
+    """Every figure of docs/definitions.md §6 for each episode, ``[E]`` each: ``sr`` (the
+    fraction of its robots that succeed), ``team_sr`` (1 where all do), ``formation_error``
+    (m, mean over its steps), ``steps`` (its length), ``cfi/<δ>`` (:func:`cfi`) and the
+    :func:`oscillation` figures."""
     ep = episodes
     after = ep.position[:, 1:]
     desired = torch.cdist(ep.template, ep.template).to(after)
@@ -452,6 +454,7 @@ def episode_scores(episodes: Episodes, deltas: Sequence[float] = CFI_DELTAS) -> 
         "sr": ep.success.float().mean(-1),
         "team_sr": ep.success.all(-1).float(),
         "formation_error": error,
+        "steps": steps.sum(-1),
     }
     for d, value in cfi(after, ep.valid, ep.corridor, ep.template, ep.radius, deltas).items():
         scores[f"cfi/{d:g}"] = value

@@ -52,7 +52,7 @@ from afor_trl.checkpoint import (
     save_checkpoint,
 )
 from afor_trl.config import RESUME_AUTO, Config, ConfigError, TrainConfig, config_dir, validate
-from afor_trl.evaluation import evaluate_cells, make_env, test_cells, write_test_report
+from afor_trl.evaluation import evaluate, make_env, policy_method, run_test_cells
 from afor_trl.interrupts import Interrupted, InterruptFlag
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.ppo import (
@@ -68,6 +68,7 @@ from afor_trl.ppo import (
     optimizer_step,
     ppo_update,
 )
+from afor_trl.reports import write_rows
 from afor_trl.run_log import RunLog
 from afor_trl.tasks import (
     Task,
@@ -512,19 +513,26 @@ def stopped_interrupted(signum: int, checkpoint_path: Path, run: RunState) -> In
 
 
 def run_test(config: Config, actor: nn.Module, best_path: Path, run_dir: Path) -> list[dict]:
-    """The test split (:func:`~afor_trl.evaluation.test_cells`) on the policy of
-    ``best_path`` (chosen on the validation split), written to ``run_dir/test_metrics.json``
-    and ``.md``; the test never feeds back into training or selection."""
+    """The test split (:func:`~afor_trl.evaluation.run_test_cells`) on the policy of
+    ``best_path`` (chosen on the validation split), executed as it was selected, through
+    :func:`~afor_trl.evaluation.evaluate` (the rows of every report), written to
+    ``run_dir/test_metrics.json`` and ``.md``; the test never feeds back into training or
+    selection."""
     tc = config.train
     actor.load_state_dict(load_checkpoint(best_path, config.device)["actor"])
-    sizes = dict.fromkeys([*config.team_sizes, *(tc.test_team_sizes or [])])
-    cells = test_cells(config, list(sizes))
+    method = policy_method(actor, config, best_path)
     tick = time.perf_counter()
-    rows = evaluate_cells(actor, config.executed(), cells, episodes=tc.test_episodes, split="test")
+    rows = evaluate(
+        method, run_test_cells(config), episodes=tc.test_episodes, split="test", seeding="run"
+    )
     path = run_dir / TEST_METRICS_NAME
-    write_test_report(rows, path, f"Test split of {best_path}")
+    note = (
+        f"{tc.test_episodes} test-split episodes per cell (the run's own test seeds), the "
+        f"deterministic policy, executed with env.safety={method.config.env.safety}."
+    )
+    write_rows(rows, path, f"Test split of {best_path}", note)
     log.info(
-        "test split: %d cells of %d episodes in %.0f s, mean SR %.3f, in %s",
+        "test split: %d cells of %d episodes in %.0f s, mean SR %.1f %%, in %s",
         len(rows),
         tc.test_episodes,
         time.perf_counter() - tick,

@@ -5,7 +5,7 @@ subprocess so that its peak memory (RSS growth over the bare interpreter with to
 or CUDA peak allocation) is its own. Times are medians over ``--repeats`` blocks of ``--steps``
 steps, after a warm-up, with random actions drawn beforehand.
 
-    python benchmarks/env_throughput.py                      # the issue's table
+    python benchmarks/env_throughput.py                      # the full table
     python benchmarks/env_throughput.py --num-envs 1024 --n-robots 5 --repeats 9
     python benchmarks/env_throughput.py --safety brake --no-vmas   # with the braking layer
 """

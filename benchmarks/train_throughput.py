@@ -44,8 +44,8 @@ from afor_trl.train import (
     optimizer_step,
 )
 
-# The PPO shape (TorchRL's MAPPO recipe); the AFOR modules and features are the shipped
-# defaults (conf/model/gnn.yaml, conf/config.yaml) unless --wide pins the 128-wide modules and
+# TorchRL's MAPPO recipe's PPO shape; the AFOR modules and features are the shipped
+# defaults (conf/model/gnn.yaml, conf/env/default.yaml) unless --wide pins the 128-wide modules and
 # plain invariant features the first figures in results/train_throughput.md were taken with.
 PPO_OVERRIDES = ["train.epochs=10", "train.minibatch_size=400"]
 # The setup of the recorded comparisons (results/train_throughput.md): one task, a wedge of 5 on

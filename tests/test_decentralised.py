@@ -12,9 +12,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from afor_trl.config import compose_config, validate
 from afor_trl.decentralised import Communication, DecentralisedPolicy
-from afor_trl.evaluate import EvaluateConfig, load_method
+from afor_trl.evaluate import EvaluateConfig
 from afor_trl.evaluate import run as evaluate_run
-from afor_trl.evaluation import make_env
+from afor_trl.evaluation import load_method, make_env
 from afor_trl.modules import AGGREGATIONS, AFORMessagePassing, make_afor_actor_critic, radius_graph
 
 REPO = Path(__file__).resolve().parent.parent
@@ -131,7 +131,4 @@ def test_communication_is_validated_and_reaches_the_evaluation(tmp_path):
         message_delay=1,
     )
     row = evaluate_run(cfg, tmp_path)
-    assert (
-        row["execution"] == "decentralised"
-        and row["communication"] == "R=1 m, drop 0.3, delay 1 steps"
-    )
+    assert row["condition"] == "decentralised, R=1 m, drop 0.3, delay 1 steps"

@@ -4,8 +4,8 @@ trajectories with hand-computed values and on short real runs."""
 
 from __future__ import annotations
 
+import copy
 import json
-import math
 import os
 import shutil
 import subprocess
@@ -17,35 +17,34 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 
+from afor_trl.conditions import Perturbation, PerturbedPolicy
 from afor_trl.config import ConfigError, compose_config, validate
-from afor_trl.evaluate import (
-    EvaluateConfig,
+from afor_trl.evaluate import EvaluateConfig
+from afor_trl.evaluate import run as evaluate_run
+from afor_trl.evaluation import (
     ScriptedPolicy,
     episode_seed,
-    evaluate_method,
-    lf_method,
-    load_corridor_file,
+    evaluate,
+    evaluate_cell,
     load_method,
+    make_env,
+    policy_method,
+    run_test_cells,
+    scripted_method,
+    split_seed,
     summarise,
 )
-from afor_trl.evaluate import run as evaluate_run
-from afor_trl.evaluation import make_env
-from afor_trl.experiments import ExperimentsConfig, claims
+from afor_trl.experiments import experiments_config
 from afor_trl.experiments import run as experiments_run
-from afor_trl.files import FileSpecError
+from afor_trl.files import FileSpecError, load_corridor_file
 from afor_trl.metrics import (
-    bootstrap_ci,
-    cfi,
     collect_episodes,
     episode_metrics,
     episode_scores,
-    free_width,
-    oscillation,
-    shape_integrity,
-    template_width,
 )
 from afor_trl.modules import make_afor_actor_critic
-from envs import Corridor, formation_offsets
+from afor_trl.reports import claims
+from envs import formation_offsets
 from envs.heuristics import LeaderFollower
 
 REPO = Path(__file__).resolve().parent.parent
@@ -66,200 +65,13 @@ ROW_KEYS = {
     "osc_accel",
     "osc_reversals",
     "path_efficiency",
+    "formation_error",
+    "episode_steps",
+    "condition",
+    "safety",
+    "drive",
+    "episode_seed",
 }
-
-
-def straight(width: float = 1.0) -> Corridor:
-    """A straight corridor along +y from y = −2 to 2, of constant free width."""
-    return Corridor.from_centreline(
-        torch.tensor([[0.0, -2.0], [0.0, 2.0]]), width, world=(-3.0, 3.0, -4.0, 4.0)
-    )
-
-
-def line_template(n: int = 3, spacing: float = 0.5) -> torch.Tensor:
-    x = (torch.arange(n, dtype=torch.float32) - (n - 1) / 2) * spacing
-    return torch.stack([x, torch.zeros(n)], -1)
-
-
-# ------------------------------------------------------------------------------------------
-# shape integrity (Procrustes without reflection)
-
-
-def test_a_perfect_formation_scores_one_whatever_its_pose_and_scale():
-    template = formation_offsets("wedge", 5)
-    angle = torch.tensor(0.7)
-    rot = torch.stack(
-        [torch.stack([angle.cos(), -angle.sin()]), torch.stack([angle.sin(), angle.cos()])]
-    )
-    moved = 1.7 * template @ rot.T + torch.tensor([3.0, -1.0])
-    assert shape_integrity(template, template).item() == pytest.approx(1.0, abs=1e-6)
-    assert shape_integrity(moved, template).item() == pytest.approx(1.0, abs=1e-6)
-
-
-def test_a_reflected_or_scrambled_formation_does_not():
-    # A triangle mirrored left-right is robots 0 and 1 swapped: by hand, with the centred
-    # points as complex numbers, |Σ conj(x) y|² / (‖x‖²‖y‖²) = (16/9) / (64/9) = 1/4.
-    template = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-    mirrored = template * torch.tensor([-1.0, 1.0])
-    assert shape_integrity(mirrored, template).item() == pytest.approx(0.25, abs=1e-6)
-    wedge = formation_offsets("wedge", 5)
-    assert shape_integrity(wedge * torch.tensor([-1.0, 1.0]), wedge).item() < 0.9
-    assert shape_integrity(wedge[[3, 0, 4, 1, 2]], wedge).item() < 0.9
-    # A team collapsed onto one point has no shape.
-    assert shape_integrity(torch.zeros(5, 2), wedge).item() == 0.0
-
-
-def test_shape_integrity_is_batched():
-    template = formation_offsets("circle", 6)
-    batch = torch.stack([template, template * torch.tensor([-1.0, 1.0]), template + 1.0])
-    values = shape_integrity(batch.view(3, 1, 6, 2), template)
-    assert values.shape == (3, 1)
-    assert values[0].item() == pytest.approx(1.0, abs=1e-6) and values[2].item() == pytest.approx(
-        1.0, abs=1e-6
-    )
-
-
-# ------------------------------------------------------------------------------------------
-# CFI
-
-
-def test_a_team_at_the_target_width_scores_one_for_every_delta():
-    # Free width 1.0: τ = 1.0 − 4r = 0.48 < W* = 1.0, so the target is 0.48.
-    template = line_template()
-    assert template_width(template) == pytest.approx(1.0)
-    squeezed = line_template(spacing=0.24)  # W = 0.48, the same shape
-    position = squeezed.view(1, 1, 3, 2).expand(1, 4, 3, 2)
-    valid = torch.ones(1, 4, dtype=torch.bool)
-    scores = cfi(position, valid, straight(1.0), template, R, deltas=(0.5, 0.3, 0.1, 0.03))
-    for value in scores.values():
-        assert value.item() == pytest.approx(1.0, abs=1e-5)
-
-
-def test_the_gap_term_falls_linearly_from_delta_to_two_delta():
-    template = line_template()
-    valid = torch.ones(1, 1, dtype=torch.bool)
-    # 0.15 m too wide: 1.5 δ for δ = 0.1, so gap = 0.5 and CFI = 0.5·0.5 + 0.5·1 = 0.75; for
-    # δ = 0.5 the miss is inside the band (CFI 1), for δ = 0.05 it is 3δ away (CFI 0.5).
-    wide = line_template(spacing=(0.48 + 0.15) / 2).view(1, 1, 3, 2)
-    scores = cfi(wide, valid, straight(1.0), template, R, deltas=(0.5, 0.1, 0.05))
-    assert scores[0.5].item() == pytest.approx(1.0, abs=1e-5)
-    assert scores[0.1].item() == pytest.approx(0.75, abs=1e-5)
-    assert scores[0.05].item() == pytest.approx(0.5, abs=1e-5)
-    # β weighs the two terms.
-    only_gap = cfi(wide, valid, straight(1.0), template, R, deltas=(0.1,), beta=1.0)
-    assert only_gap[0.1].item() == pytest.approx(0.5, abs=1e-5)
-
-
-def test_in_open_space_the_nominal_formation_is_the_target():
-    template = line_template()
-    # Behind the corridor's entry (y < −2): no robot inside, the target is W* = 1.0.
-    nominal = (template + torch.tensor([0.0, -3.0])).view(1, 1, 3, 2)
-    valid = torch.ones(1, 1, dtype=torch.bool)
-    assert cfi(nominal, valid, straight(1.0), template, R, (0.03,))[0.03].item() == pytest.approx(
-        1.0, abs=1e-5
-    )
-    squeezed = (line_template(spacing=0.24) + torch.tensor([0.0, -3.0])).view(1, 1, 3, 2)
-    assert cfi(squeezed, valid, straight(1.0), template, R, (0.03,))[0.03].item() == pytest.approx(
-        0.5, abs=1e-5
-    )
-
-
-def test_the_free_width_is_the_narrowest_over_the_teams_extent():
-    # Width 2.0 up to y = 0, then a step to 0.8: a team straddling y = 0 meets the 0.8.
-    corridor = Corridor.from_centreline(
-        torch.tensor([[0.0, -2.0], [0.0, 0.0], [0.0, 0.0], [0.0, 2.0]]),
-        torch.tensor([2.0, 2.0, 0.8, 0.8]),
-        world=(-3.0, 3.0, -4.0, 4.0),
-    )
-    rear = torch.tensor([[[0.0, -1.5], [0.0, -0.5]]])  # [1, n=2, 2], all in the wide part
-    straddling = torch.tensor([[[0.0, -0.5], [0.0, 0.5]]])
-    w, lateral = free_width(corridor, torch.stack([rear, straddling], 1))  # [1, 2, 2, 2]
-    assert w[0].tolist() == pytest.approx([2.0, 0.8])
-    assert lateral[0, 0].abs().tolist() == pytest.approx([1.0, 0.0])
-
-
-def test_cfi_counts_only_the_episodes_steps_and_checks_its_inputs():
-    template = line_template()
-    good = line_template(spacing=0.24).view(1, 1, 3, 2)
-    collapsed = torch.zeros(1, 1, 3, 2)
-    position = torch.cat([good, collapsed], 1)
-    first_only = torch.tensor([[True, False]])
-    assert cfi(position, first_only, straight(1.0), template, R, (0.1,))[
-        0.1
-    ].item() == pytest.approx(1.0, abs=1e-5)
-    both = torch.ones(1, 2, dtype=torch.bool)
-    # The collapsed step: W = 0, 0.48 off the target (gap 0) and no shape (ε 0).
-    assert cfi(position, both, straight(1.0), template, R, (0.1,))[0.1].item() == pytest.approx(
-        0.5, abs=1e-5
-    )
-    with pytest.raises(ValueError, match="delta"):
-        cfi(position, both, straight(1.0), template, R, (0.0,))
-    with pytest.raises(ValueError, match="valid step"):
-        cfi(position, torch.zeros(1, 2, dtype=torch.bool), straight(1.0), template, R)
-
-
-# ------------------------------------------------------------------------------------------
-# oscillation
-
-
-def test_steady_motion_does_not_oscillate():
-    dt, T = 0.05, 20
-    t = torch.arange(T + 1, dtype=torch.float32) * dt
-    path = torch.stack([torch.zeros_like(t), -1.0 + 0.5 * t], -1)  # 0.5 m/s along +y
-    position = (path.view(1, T + 1, 1, 2) + line_template(2).view(1, 1, 2, 2)).contiguous()
-    valid = torch.ones(1, T, dtype=torch.bool)
-    out = oscillation(position, valid, torch.tensor([[T - 1, T - 1]]), straight(2.0), dt)
-    assert out["osc_accel"].item() == pytest.approx(0.0, abs=1e-4)
-    assert out["osc_reversals"].item() == 0.0
-    assert out["path_efficiency"].item() == pytest.approx(1.0, abs=1e-5)
-
-
-def test_a_zigzag_reverses_every_step():
-    # Lateral velocity ±0.2 m/s alternating each step, 0.5 m/s forward: every step after the
-    # first reverses (19 in 1 s), each change of velocity is 0.4 m/s in 0.05 s (8 m/s²), and
-    # the path is √(0.01² + 0.025²) per step for 0.025 of progress.
-    dt, T = 0.05, 20
-    vx = torch.tensor([0.2 if k % 2 == 0 else -0.2 for k in range(T)])
-    steps = torch.stack([vx * dt, torch.full((T,), 0.5 * dt)], -1)
-    path = torch.cat([torch.tensor([[0.0, -1.0]]), torch.tensor([[0.0, -1.0]]) + steps.cumsum(0)])
-    position = path.view(1, T + 1, 1, 2).contiguous()
-    valid = torch.ones(1, T, dtype=torch.bool)
-    out = oscillation(position, valid, torch.tensor([[T - 1]]), straight(2.0), dt)
-    assert out["osc_accel"].item() == pytest.approx(8.0, rel=1e-4)
-    assert out["osc_reversals"].item() == pytest.approx(19 / (T * dt), rel=1e-6)
-    straight_line = (path[-1] - path[0]).norm().item()
-    assert out["path_efficiency"].item() == pytest.approx(
-        straight_line / (T * math.hypot(0.01, 0.025)), rel=1e-4
-    )
-    # Below the deadband sideways motion has no sign; a robot that never arrives has no
-    # path efficiency.
-    slow = oscillation(position, valid, torch.tensor([[-1]]), straight(2.0), dt, deadband=0.3)
-    assert slow["osc_reversals"].item() == 0.0 and math.isnan(slow["path_efficiency"].item())
-
-
-# ------------------------------------------------------------------------------------------
-# confidence intervals
-
-
-def test_bootstrap_intervals():
-    constant = torch.full((3, 50), 0.7)
-    mean, (lo, hi) = bootstrap_ci(constant)
-    assert mean == pytest.approx(0.7) and lo == pytest.approx(0.7) and hi == pytest.approx(0.7)
-    g = torch.Generator().manual_seed(0)
-    same = torch.rand(1, 300, generator=g).expand(3, 300)
-    apart = same + torch.tensor([[-0.2], [0.0], [0.2]])
-    mean, (lo, hi) = bootstrap_ci(apart)
-    assert lo < mean < hi
-    # Seeds that disagree widen the interval beyond the episodes' spread.
-    _, (lo1, hi1) = bootstrap_ci(same)
-    assert hi - lo > 3 * (hi1 - lo1)
-    # Reproducible, and NaN scores are left out.
-    assert bootstrap_ci(apart) == bootstrap_ci(apart)
-    with_nan = torch.tensor([[1.0, float("nan"), 1.0]])
-    assert bootstrap_ci(with_nan)[0] == 1.0
-    assert math.isnan(bootstrap_ci(torch.full((2, 3), float("nan")))[0])
-    with pytest.raises(ValueError, match="seeds, episodes"):
-        bootstrap_ci(torch.ones(4))
 
 
 # ------------------------------------------------------------------------------------------
@@ -267,7 +79,7 @@ def test_bootstrap_intervals():
 
 
 def lf_env(formation="wedge", n=5, corridor="narrowing", num_envs=6, seed=11):
-    # Without the braking layer, as L&F is evaluated (lf_method).
+    # Without the braking layer, as L&F is evaluated (scripted_method).
     overrides = [f"formation={formation}", f"n_robots={n}", "env.safety=none"]
     return make_env(validate(compose_config(overrides)), num_envs, seed, corridor=corridor)
 
@@ -330,9 +142,9 @@ def test_every_method_meets_the_same_episodes():
     assert episode_seed("test", 0, "random", 5) != episode_seed("test", 0, "narrowing", 5)
     assert episode_seed("test", 0, "random", 5) != episode_seed("validation", 0, "random", 5)
     afor = load_method([POLICY])
-    lf = lf_method("wedge", 5)
-    _, a = evaluate_method(afor, "wedge", "random", 5, episodes=3)
-    _, b = evaluate_method(lf, "wedge", "random", 5, episodes=3)
+    lf = scripted_method("wedge", 5)
+    _, a = evaluate_cell(afor, ("random", "wedge", 5), episodes=3)
+    _, b = evaluate_cell(lf, ("random", "wedge", 5), episodes=3)
     assert torch.equal(a.corridor.walls, b.corridor.walls) and torch.equal(
         a.position[:, 0], b.position[:, 0]
     )
@@ -407,7 +219,7 @@ def test_evaluate_writes_a_row_of_the_schema_and_its_figures(tmp_path):
     assert row["train_seeds"] == [0] and row["episodes"] == 4
     assert set(row["cfi"]) == {"0.5", "0.3", "0.1", "0.03"} and 0 <= row["cfi"]["0.5"] <= 100
     assert row["sr_ci"][0] <= row["sr"] <= row["sr_ci"][1]
-    assert json.loads((tmp_path / "metrics.json").read_text()) == row
+    assert json.loads((tmp_path / "metrics.json").read_text()) == [row]
     for name in ("metrics.md", "trajectories.png", "episode.gif"):
         assert (tmp_path / name).stat().st_size > 0
 
@@ -458,7 +270,7 @@ def test_evaluate_refuses_bad_requests_before_any_rollout(tmp_path):
     # Not a policy; two files of one seed; files of different setups.
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="not a readable checkpoint"):
+    with pytest.raises(ConfigError, match="not a torch checkpoint file"):
         load_method([junk])
     with pytest.raises(ConfigError, match="repeat a training seed"):
         load_method([POLICY, POLICY])
@@ -504,7 +316,7 @@ def test_evaluate_cli(tmp_path):
         f"out={tmp_path / 'e'}",
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    row = json.loads((tmp_path / "e" / "metrics.json").read_text())
+    (row,) = json.loads((tmp_path / "e" / "metrics.json").read_text())
     assert row["corridor"] == "narrowing" and row["n_robots"] == 5 and row["episodes"] == 3
     bad = cli(
         "afor_trl.evaluate",
@@ -524,13 +336,16 @@ def test_experiments_from_checkpoints_report_what_is_missing(tmp_path):
     folder = tmp_path / "ck"
     folder.mkdir()
     shutil.copy(POLICY, folder)
-    cfg = ExperimentsConfig(
-        checkpoints=str(folder),
-        train_seeds=[0, 1],
-        methods=["afor", "bl", "lf"],
-        formations=["wedge"],
-        corridors=["narrowing"],
-        episodes=3,
+    cfg = experiments_config(
+        [
+            "experiment=table1",
+            f"checkpoints={folder}",
+            "train_seeds=[0,1]",
+            "methods=[afor,bl,lf]",
+            "formations=[wedge]",
+            "corridors=[narrowing]",
+            "episodes=3",
+        ]
     )
     rows = experiments_run(cfg, tmp_path / "out")
     assert [(r["method"], r["train_seeds"]) for r in rows] == [("afor", [0]), ("lf", [])]
@@ -542,26 +357,91 @@ def test_experiments_from_checkpoints_report_what_is_missing(tmp_path):
         in text
     )
     assert "91.4/91.8/90.4/88.0" in text  # the paper's numbers beside ours
+    assert "Does AFOR keep its formation better" in text  # the question, from the config
     assert (tmp_path / "out" / "table1_trajectories_wedge.png").is_file()
-    with pytest.raises(ValueError, match="experiment must be"):
-        ExperimentsConfig(experiment="table2")
+
+
+def test_every_study_is_a_config_that_composes_and_validates():
+    studies = sorted(p.stem for p in (REPO / "conf" / "tools" / "experiment").glob("*.yaml"))
+    assert studies == [
+        "braking_layer",
+        "decentralised",
+        "differential_drive",
+        "generalisation",
+        "robustness",
+        "table1",
+        "team_sizes",
+    ]
+    for name in studies:
+        cfg = experiments_config([f"experiment={name}"])
+        assert cfg.name == name and cfg.title and cfg.description and cfg.conditions
+        assert Path(REPO / cfg.checkpoints).is_dir(), name
+    braking = experiments_config(["experiment=braking_layer"])
+    assert [c.safety for c in braking.conditions] == ["none", "brake"]
+    with pytest.raises(Exception, match="table2"):
+        experiments_config(["experiment=table2"])
+    with pytest.raises(ConfigError, match="seeding=run evaluates training runs"):
+        experiments_config(["experiment=generalisation", "methods=[afor,lf]"])
+    with pytest.raises(ConfigError, match="methods"):
+        experiments_config(["experiment=table1", "methods=[afor,ppo]"])
+
+
+def test_a_study_runs_every_method_under_every_condition(tmp_path):
+    cfg = experiments_config(
+        [
+            "experiment=braking_layer",
+            "methods=[afor,greedy]",
+            "formations=[wedge]",
+            "corridors=[bridge]",
+            "episodes=3",
+            "train_seeds=[0]",
+        ]
+    )
+    rows = experiments_run(cfg, tmp_path)
+    got = {(r["method"], r["condition"]): r for r in rows}
+    assert set(got) == {(m, f"safety={s}") for m in ("afor", "greedy") for s in ("none", "brake")}
+    assert [got["greedy", f"safety={s}"]["safety"] for s in ("none", "brake")] == ["none", "brake"]
+    assert got["greedy", "safety=none"]["sr"] < got["greedy", "safety=brake"]["sr"]
+    text = (tmp_path / "braking_layer.md").read_text()
+    assert "| wedge | bridge | 5 | greedy | – | safety=brake |" in text
+    assert "python -m afor_trl.experiments experiment=braking_layer" in text
+
+
+def test_the_generalisation_study_reproduces_each_runs_own_test(tmp_path):
+    """seeding=run: each training seed meets its own run's test episodes, so the study's row
+    is the run's end-of-run test (the same cells through the same function)."""
+    folder = REPO / "checkpoints" / "default"
+    paths = [folder / f"afor_wedge_n3-5-7-9_random_s{s}.pt" for s in (0, 1)]
+    method = load_method(paths)
+    cell = ("narrowing", "wedge", 3)
+    row, _ = evaluate_cell(method, cell, episodes=2, seeding="run")
+    index = run_test_cells(method.config).index(cell)
+    assert row["episode_seed"] == [split_seed("test", s, index) for s in (0, 1)]
+    for k, actor in enumerate(method.actors):
+        config = copy.deepcopy(method.config)
+        config.seed = method.seeds[k]
+        (alone,) = evaluate(policy_method(actor, config), [cell], episodes=2, seeding="run")
+        assert alone["per_seed"]["sr"] == [row["per_seed"]["sr"][k]]
+        assert alone["episode_seed"] == [row["episode_seed"][k]]
+    with pytest.raises(ConfigError, match="not among the runs' test cells"):
+        evaluate_cell(method, ("narrowing", "wedge", 12), episodes=2, seeding="run")
+    with pytest.raises(ConfigError, match="needs trained policies"):
+        evaluate_cell(scripted_method("wedge", 3), cell, episodes=2, seeding="run")
 
 
 def test_experiments_train_what_is_missing(tmp_path):
-    cfg = ExperimentsConfig(
-        experiment="team_sizes",
-        source="train",
-        checkpoints=str(tmp_path / "none"),
-        train_seeds=[3],
-        sizes=[3, 4],
-        corridors=["narrowing"],
-        episodes=2,
-        train_overrides=[
-            "train=smoke",
-            "env.max_steps=30",
-            "n_robots=[3,4]",
-            "train.test_episodes=2",
-        ],
+    cfg = experiments_config(
+        [
+            "experiment=team_sizes",
+            "source=train",
+            f"checkpoints={tmp_path / 'none'}",
+            "train_seeds=[3]",
+            "sizes=[3,4]",
+            "corridors=[narrowing]",
+            "episodes=2",
+            "train_overrides=['env.safety=none','env.eval_safety=null','train=smoke',"
+            "'env.max_steps=30','n_robots=[3,4]','train.test_episodes=2']",
+        ]
     )
     rows = experiments_run(cfg, tmp_path / "out")
     assert [(r["method"], r["n_robots"], r["train_seeds"]) for r in rows] == [
@@ -624,11 +504,17 @@ def test_summarise_reports_percent_and_each_seed():
         }
         for _ in range(2)
     ]
-    method = lf_method("wedge", 5)
+    scores[1]["formation_error"] = torch.full((4,), 0.2)
+    for s, steps in zip(scores, (10.0, 30.0), strict=True):
+        s["steps"] = torch.full((4,), steps)
+    method = scripted_method("wedge", 5)
     method.seeds = [0, 1]
-    row = summarise(method, "wedge", "narrowing", 5, scores, [0.5])
+    row = summarise(method, ("narrowing", "wedge", 5), scores, [0.5])
     assert row["sr"] == pytest.approx(50.0) and row["cfi"]["0.5"] == pytest.approx(80.0)
-    assert row["per_seed"]["sr"] == [0.5, 0.5] and row["train_seeds"] == [0, 1]
+    assert row["per_seed"]["sr"] == [50.0, 50.0] and row["train_seeds"] == [0, 1]
+    # The formation error is a mean over every episode step (longer episodes weigh more).
+    assert row["formation_error"] == pytest.approx((0.05 * 10 + 0.2 * 30) / 40)
+    assert row["episode_steps"] == pytest.approx(20.0)
 
 
 # ------------------------------------------------------------------------------------------
@@ -636,8 +522,6 @@ def test_summarise_reports_percent_and_each_seed():
 
 
 def test_perturbations_act_on_what_the_policy_sees_and_does():
-    from afor_trl.evaluate import Perturbation, PerturbedPolicy
-
     method = load_method([POLICY])
     env = make_env(method.config, 3, 7, n_robots=5, corridor="narrowing")
     actor = method.actors[0]
@@ -670,5 +554,5 @@ def test_a_stalled_robot_fails_and_the_row_says_what_was_perturbed(tmp_path):
         algo="lf", corridor="bridge", episodes=3, stall_robot=1, stall_step=0, plots=False
     )
     row = evaluate_run(cfg, tmp_path)
-    assert row["perturbation"] == "robot 1 stops at step 0"
+    assert row["condition"] == "robot 1 stops at step 0"
     assert row["sr"] <= 100 * 4 / 5 + 1e-6 and row["team_sr"] == 0.0

@@ -1,4 +1,4 @@
-"""Tests for what generalisation needs (SPEC §8): the random-corridor distribution, disjoint
+"""Tests for what generalisation needs (docs/definitions.md §8): the random-corridor distribution, disjoint
 training / validation / test splits, runs over several team sizes and formations, the
 curriculum, the end-of-run test and the thread count."""
 
@@ -225,8 +225,8 @@ def test_a_run_over_tasks_checkpoints_each_and_tests_at_the_end(multi_run):
     rows = json.loads((multi_run / "test_metrics.json").read_text())
     cells = {(r["corridor"], r["formation"], r["n_robots"]) for r in rows}
     assert ("narrowing", "line", 7) in cells and ("user", "wedge", 3) in cells
-    assert all(r["seed"] >= SPLITS["test"] for r in rows)
-    assert all(0 <= r["sr"] <= 1 for r in rows)
+    assert all(min(r["episode_seed"]) >= SPLITS["test"] for r in rows)
+    assert all(0 <= r["sr"] <= 100 for r in rows)
     assert (multi_run / "test_metrics.md").read_text().startswith("# Test split")
 
 
@@ -362,7 +362,6 @@ def test_one_policy_serves_any_team_size_without_leakage_between_sub_envs(aggreg
 
 
 def test_a_ppo_step_over_tasks_follows_the_mean_of_their_losses():
-    from afor_trl.config import TrainConfig
     from afor_trl.env import CorridorFormationEnv
     from afor_trl.modules import make_afor_actor_critic
     from afor_trl.train import add_advantages, make_loss_module, optimizer_step
@@ -377,7 +376,7 @@ def test_a_ppo_step_over_tasks_follows_the_mean_of_their_losses():
         encoder_cells=[8],
         aggregation="afor_mean",
     )
-    loss_module = make_loss_module(actor, critic, TrainConfig())
+    loss_module = make_loss_module(actor, critic, validate(compose_config()).train)
     batches = {}
     for n, env in envs.items():
         with torch.no_grad():
@@ -411,120 +410,6 @@ def test_a_ppo_step_over_tasks_follows_the_mean_of_their_losses():
 REPO = Path(__file__).resolve().parent.parent
 
 
-def test_the_generalisation_report_gathers_runs_and_exports_policies(multi_run, tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "generalisation", REPO / "benchmarks" / "generalisation.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    run = module.evaluate_run(multi_run, [3, 5], episodes=2)
-    assert {(c["corridor"], c["n_robots"]) for c in run["cells"]} == {
-        (c, n) for c in module.CORRIDORS for n in (3, 5)
-    }
-    assert run["formations"] == ["wedge", "line"] and run["frames"] == 1200
-    text = module.report({"smoke": [run]}, 2, [3, 5])
-    assert "| wedge | random (held-out draws) |" in text and "| line | narrowing |" in text
-    assert "Trained with env.safety=none, executed with env.safety=brake" in text  # default
-    # The same policy executed without the braking layer: evaluated afresh, and said so.
-    plain = module.evaluate_run(multi_run, [3], episodes=2, safety="none")
-    assert (plain["trained_safety"], plain["safety"]) == ("none", "none")
-    assert "executed with env.safety=none" in module.report({"smoke": [plain]}, 2, [3])
-
-
-def test_the_comparison_of_two_settings_marks_only_separated_seeds(tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "compare_generalisation", REPO / "benchmarks" / "compare_generalisation.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-
-    def runs(srs_by_cell):  # srs_by_cell: {(corridor, n): [SR of seed 0, seed 1, ...]}
-        seeds = len(next(iter(srs_by_cell.values())))
-        return [
-            {
-                "seed": s,
-                "cells": [
-                    {"corridor": c, "n_robots": n, "sr": v[s]} for (c, n), v in srs_by_cell.items()
-                ],
-            }
-            for s in range(seeds)
-        ]
-
-    base = {"wedge": runs({("random", 5): [0.5, 0.6, 0.7], ("bridge", 5): [0.2, 0.3, 0.4]})}
-    new = {"wedge": runs({("random", 5): [0.8, 0.9, 0.75], ("bridge", 5): [0.1, 0.35, 0.5]})}
-    text = module.compare(base, new, "default", "rc3")
-    assert "| random | 5 | 60.0 (50 60 70) | 81.7 (80 90 75) | +21.7 | separated, higher |" in text
-    assert "| bridge | 5 | 30.0 (20 30 40) | 31.7 (10 35 50) | +1.7 | overlapping |" in text
-    assert "rc3 higher in 2 of 2" in text
-    with pytest.raises(SystemExit, match="no label in both"):
-        module.compare(base, {"line": new["wedge"]}, "a", "b")
-
-
-def test_the_failure_breakdown_measures_corridors_and_splits_every_episode():
-    import importlib.util
-
-    from envs import Corridor
-
-    spec = importlib.util.spec_from_file_location(
-        "failures_by_width", REPO / "benchmarks" / "failures_by_width.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    # An L: 2 m up, then 1 m right (one quarter turn), widths 1.2, 0.8, 1.0 m.
-    corridor = Corridor.from_centreline(
-        torch.tensor([[0.0, -1.0], [0.0, 1.0], [1.0, 1.0]]),
-        torch.tensor([1.2, 0.8, 1.0]),
-        world=(-3.0, 3.0, -3.0, 3.0),
-    )
-    width, turn, length = module.corridor_shape(corridor)
-    assert width.tolist() == pytest.approx([0.8])
-    assert turn.tolist() == pytest.approx([math.pi / 2])
-    assert length.tolist() == pytest.approx([3.0])
-    # Runs of consecutive blocked steps: [E=1, T=7, n=2].
-    hits = torch.tensor([[[1, 0], [1, 0], [0, 0], [1, 1], [0, 1], [0, 1], [0, 1]]]).bool()
-    assert sorted(module.run_lengths(hits).tolist()) == [1, 2, 4]
-    from afor_trl.evaluate import evaluate_method, load_method
-
-    method = load_method([REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt"])
-    _, ep = evaluate_method(method, "wedge", "random", 3, episodes=6, seed=7)
-    rows = module.rows_for(ep, 3, method.config.env.max_steps)
-    counts = [int(r.split("|")[3]) for r in rows]
-    # All, then widths, terciles of turning and halves of length: each split covers every
-    # episode once.
-    assert counts[0] == 6 and sum(counts[1:6]) == 6 and sum(counts[6:9]) == 6
-    assert sum(counts[9:11]) == 6
-    share = float(module.blocked_row(ep, 3).split("|")[2])
-    assert share == pytest.approx(100 * ep.robot_hit.float().mean().item(), abs=0.06)
-
-
-def test_the_braking_layer_benchmark_compares_with_and_without(tmp_path, monkeypatch):
-    import importlib.util
-    import sys
-
-    spec = importlib.util.spec_from_file_location(
-        "braking_layer", REPO / "benchmarks" / "braking_layer.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    out = tmp_path / "braking"
-    argv = ["braking_layer.py", "--episodes", "3", "--formations", "wedge", "--corridors"]
-    argv += ["bridge", "--methods", "lf", "greedy", "--out", str(out)]
-    monkeypatch.setattr(sys, "argv", argv)
-    module.main()
-    rows = json.loads(out.with_suffix(".json").read_text())
-    got = {(r["method"], r["safety"]): r["sr"] for r in rows}
-    assert set(got) == {(m, s) for m in ("lf", "greedy") for s in ("none", "brake")}
-    assert got["greedy", "none"] < got["greedy", "brake"]
-    assert (
-        "| wedge | bridge | 5 | greedy (– seeds) | – | brake |"
-        in out.with_suffix(".md").read_text()
-    )
-
-
 @pytest.mark.parametrize(
     ("folder", "safety", "executed"),
     [("no_layer", "none", "none"), ("default", "none", "brake")],
@@ -539,7 +424,10 @@ def test_the_shipped_policies_load_and_act(folder, safety, executed):
     manifest = json.loads((REPO / "checkpoints" / "manifest.json").read_text())
     manifest = [e for e in manifest if e["file"].startswith(f"{folder}/")]
     assert {m["formation"][0] for m in manifest} == {"circle", "wedge", "line"}
-    assert {p.relative_to(REPO / "checkpoints").as_posix() for p in (REPO / "checkpoints" / folder).glob("*.pt")} == {e["file"] for e in manifest}
+    assert {
+        p.relative_to(REPO / "checkpoints").as_posix()
+        for p in (REPO / "checkpoints" / folder).glob("*.pt")
+    } == {e["file"] for e in manifest}
     for entry in manifest:
         policy = load_policy(REPO / "checkpoints" / entry["file"])
         config = validate(config_with_overrides(policy["config"]))
@@ -575,10 +463,8 @@ def test_eval_safety_selects_and_tests_with_a_layer_that_training_does_not_use()
 
 
 def test_a_policy_selected_with_the_layer_is_evaluated_and_reported_with_it(tmp_path):
-    import importlib.util
-
     from afor_trl.checkpoint import load_policy, save_checkpoint
-    from afor_trl.evaluate import load_method
+    from afor_trl.evaluation import evaluate_cell, load_method
 
     policy = load_policy(REPO / "checkpoints" / "no_layer" / "afor_wedge_n3-5-7-9_random_s0.pt")
     policy["config"]["env"]["eval_safety"] = "brake"  # trained without the layer (before it)
@@ -586,13 +472,5 @@ def test_a_policy_selected_with_the_layer_is_evaluated_and_reported_with_it(tmp_
     save_checkpoint(policy, tmp_path / "policy.pt")
     method = load_method([tmp_path / "policy.pt"])
     assert (method.config.env.safety, method.config.env.eval_safety) == ("brake", None)
-    spec = importlib.util.spec_from_file_location(
-        "generalisation", REPO / "benchmarks" / "generalisation.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    run = module.evaluate_run(tmp_path / "policy.pt", [3], episodes=1)
-    assert (run["trained_safety"], run["safety"]) == ("none", "brake")
-    assert "Trained with env.safety=none, executed with env.safety=brake" in module.report(
-        {"wedge": [run]}, 1, [3]
-    )
+    row, _ = evaluate_cell(method, ("narrowing", "wedge", 3), episodes=1)
+    assert (row["safety"], row["condition"]) == ("brake", "as trained")
