@@ -20,13 +20,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import ReplayBuffer
 
-from afor_trl.config import Config, ConfigError
+from afor_trl.config import ConfigError, stored_config_defaults
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.metrics import SuccessTracker
 
@@ -308,7 +307,7 @@ def check_compatible(
     saved, ours = _flatten(state["config"]), _flatten(config)
     # A key added after the checkpoint was written counts as its default (the behaviour the
     # checkpoint's version had), so that older runs resume where nothing they used changed.
-    defaults = _flatten(OmegaConf.to_container(OmegaConf.structured(Config), enum_to_str=True))
+    defaults = _flatten(stored_config_defaults())
     for key in ours.keys() - saved.keys():
         if key in defaults:
             saved[key] = defaults[key]

@@ -161,8 +161,9 @@ class ExperimentsConfig:
     def command(self) -> str:
         """The command line that makes this experiment (its Hydra overrides, when run so)."""
         overrides = [f"experiment={self.name}"]
-        if HydraConfig.initialized():
-            overrides = list(HydraConfig.get().overrides.task) or overrides
+        if HydraConfig.initialized():  # where it writes (out=) changes no figure
+            given = [o for o in HydraConfig.get().overrides.task if not o.startswith("out=")]
+            overrides = given or overrides
         return "python -m afor_trl.experiments " + " ".join(overrides)
 
 

@@ -87,7 +87,7 @@ class AFORMessagePassing(nn.Module):
     it changes as the radius graph does). ``aggregation="afor_split"`` gives self and
     neighbour terms weights of their own, ``h_i = W_s z_i + W_n Σ_j (z_j − z_i)``, and
     ``"afor_mean"`` averages the neighbour term, ``h_i = W_s z_i + W_n mean_j (z_j − z_i)``,
-    whose scale is the same for any team size (``results/generalisation.md`` compares them).
+    whose scale is the same for any team size (``docs/design_notes.md`` gives how they compared).
 
     With ``normalize_by_degree=True`` the neighbour sum is divided by ``max(deg_i, 1)``, so the
     scale of ``h_i`` does not grow with the number of neighbours. The default (``False``) is the

@@ -1,9 +1,12 @@
-"""Every figure of the evaluation: episodes in the style of the paper's Fig. 5, one episode
-per method, and CFI against δ by team size. Matplotlib's object API (``Figure``), so nothing
-needs a display."""
+"""Every figure of training and evaluation: a run's learning curve, episodes in the style of
+the paper's Fig. 5, one episode per method, and CFI against δ by team size. A bare
+``matplotlib.figure.Figure`` draws to files through Agg without pyplot: no display, no global
+backend switch."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,6 +20,7 @@ if TYPE_CHECKING:
 __all__ = [
     "draw_episode",
     "formation_changes",
+    "plot_learning_curve",
     "plot_methods",
     "plot_team_sizes",
     "plot_trajectories",
@@ -150,5 +154,42 @@ def plot_team_sizes(rows: list[dict[str, Any]], cfg: ExperimentsConfig, path: Pa
         ax.set_title(corridor, fontsize=9)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def plot_learning_curve(history: Sequence[dict[str, float]], path: Path) -> None:
+    """A run's metrics rows (``metrics.csv``) against frames: reward, success rates, losses
+    and the validation formation error, saved at ``path``."""
+    from matplotlib.figure import Figure
+
+    frames = [row["frames"] for row in history]
+
+    def series(name: str) -> tuple[list[float], list[float]]:
+        pairs = [
+            (f, row[name])
+            for f, row in zip(frames, history, strict=True)
+            if name in row and not math.isnan(row[name])
+        ]
+        return [p[0] for p in pairs], [p[1] for p in pairs]
+
+    fig = Figure(figsize=(10, 7))
+    axes = fig.subplots(2, 2, sharex=True)
+    panels = (
+        ("reward per robot-step", ("train/reward",)),
+        ("success rate", ("train/sr", "eval/sr", "eval/team_success")),
+        ("losses (symlog)", ("loss/objective", "loss/critic")),
+        ("eval formation error (m)", ("eval/formation_error",)),
+    )
+    for ax, (title, names) in zip(axes.flat, panels, strict=True):
+        for name in names:
+            ax.plot(*series(name), marker="." if name.startswith("eval") else None, label=name)
+        ax.set_title(title)
+        if title.startswith("losses"):
+            ax.set_yscale("symlog", linthresh=1e-2)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    for ax in axes[1]:
+        ax.set_xlabel("frames")
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -15,10 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-# A bare Figure draws to files through Agg without pyplot: no GUI, no global backend switch.
-from matplotlib.figure import Figure
-
 from afor_trl.config import LoggerKind, LoggerOptions
+from afor_trl.plots import plot_learning_curve
 from envs import REWARD_TERMS
 
 __all__ = ["METRICS", "RunLog", "make_stream_logger"]
@@ -71,8 +69,8 @@ class RunLog:
         run_dir: Path,
         kind: LoggerKind,
         history: list[dict[str, float]],
+        options: LoggerOptions,
         extra_metrics: Sequence[str] = (),
-        options: LoggerOptions | None = None,
         hparams: dict[str, Any] | None = None,
     ) -> None:
         self.run_dir = run_dir
@@ -84,7 +82,7 @@ class RunLog:
             fields = (*METRICS, *extra_metrics)
             self._csv = csv.DictWriter(self._file, fieldnames=fields, restval="")
             self._csv.writeheader()
-        self._stream = make_stream_logger(kind, run_dir, options or LoggerOptions())
+        self._stream = make_stream_logger(kind, run_dir, options)
         if self._stream is not None and hparams:
             self._stream.log_hparams(_flat(hparams))
         for row in history:
@@ -104,37 +102,8 @@ class RunLog:
 
     def plot(self) -> Path:
         """Draws ``learning_curve.png`` from :attr:`history`; returns its path."""
-        frames = [row["frames"] for row in self.history]
-
-        def series(name: str) -> tuple[list[float], list[float]]:
-            pairs = [
-                (f, row[name])
-                for f, row in zip(frames, self.history, strict=True)
-                if name in row and not math.isnan(row[name])
-            ]
-            return [p[0] for p in pairs], [p[1] for p in pairs]
-
-        fig = Figure(figsize=(10, 7))
-        axes = fig.subplots(2, 2, sharex=True)
-        panels = (
-            ("reward per robot-step", ("train/reward",)),
-            ("success rate", ("train/sr", "eval/sr", "eval/team_success")),
-            ("losses (symlog)", ("loss/objective", "loss/critic")),
-            ("eval formation error (m)", ("eval/formation_error",)),
-        )
-        for ax, (title, names) in zip(axes.flat, panels, strict=True):
-            for name in names:
-                ax.plot(*series(name), marker="." if name.startswith("eval") else None, label=name)
-            ax.set_title(title)
-            if title.startswith("losses"):
-                ax.set_yscale("symlog", linthresh=1e-2)
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize="small")
-        for ax in axes[1]:
-            ax.set_xlabel("frames")
-        fig.tight_layout()
         path = self.run_dir / LEARNING_CURVE_FILE
-        fig.savefig(path, dpi=100)
+        plot_learning_curve(self.history, path)
         return path
 
     def close(self) -> None:

@@ -339,7 +339,7 @@ class TrainConfig:
     normalize_advantage: bool
     max_grad_norm: float
     # Ends an iteration's epochs early once a minibatch's approximate KL to the rollout
-    # policy (afor_trl.train.approx_kl) exceeds 1.5 × target_kl, as Stable-Baselines3 does;
+    # policy (afor_trl.ppo.approx_kl) exceeds 1.5 × target_kl, as Stable-Baselines3 does;
     # None: all epochs.
     target_kl: float | None
     eval_every: int  # iterations; 0: only after the last one
