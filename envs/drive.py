@@ -1,5 +1,9 @@
-"""Differential drive: holonomic velocity commands executed by unicycle robots (SPEC §7: the
-paper fed its policy's velocity actions to differential-drive Husky robots).
+"""The drives that turn a step's velocity command into the robots' velocity.
+
+Holonomic robots (docs/definitions.md §1) reach the command within the acceleration limit
+(:func:`holonomic_velocity`). Differential-drive robots are unicycles executing the holonomic
+command (docs/definitions.md §7: the paper fed its policy's velocity actions to
+differential-drive Husky robots), in :class:`DifferentialDrive`.
 
 A command ``u = [u_x, u_y]`` (world frame, m/s) for a robot with heading ``θ`` (from +x,
 counter-clockwise) becomes, with ``h = [cos θ, sin θ]`` and ``e`` the signed angle from ``h``
@@ -15,7 +19,9 @@ wheel speeds ``ω_L = (v − ω·b/2)/r``, ``ω_R = (v + ω·b/2)/r`` (rad/s) fo
 wheel radius ``r``; where one exceeds ``wheel_speed_max`` both are scaled by the same factor,
 which keeps the path's curvature. :data:`HUSKY` holds Clearpath Husky-like values.
 
-Every function is elementwise over any shape (tensors or floats through ``torch``).
+The conversions of :class:`DifferentialDrive` are elementwise over any shape;
+:func:`holonomic_velocity` and :meth:`DifferentialDrive.step` take the simulator's ``[2, n, B]``
+layout (:mod:`envs.batched`).
 """
 
 from __future__ import annotations
@@ -26,7 +32,17 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["HUSKY", "DifferentialDrive"]
+from envs.batched import clip_scale
+
+__all__ = ["HUSKY", "DifferentialDrive", "holonomic_velocity"]
+
+
+def holonomic_velocity(velocity: Tensor, command: Tensor, max_dv: float) -> Tensor:
+    """The velocity ``[2, n, B]`` of holonomic robots at ``velocity`` ``[2, n, B]`` commanded
+    ``command`` ``[2, n, B]``: the change of velocity clipped to norm ``max_dv`` (a fresh
+    tensor)."""
+    dv = command - velocity
+    return torch.addcmul(velocity, dv, clip_scale(dv, max_dv))
 
 
 @dataclass(frozen=True)
@@ -95,6 +111,37 @@ class DifferentialDrive:
     def execute(self, command: Tensor, heading: Tensor) -> tuple[Tensor, Tensor]:
         """The ``(v, ω)`` a base executes for ``command``: through its wheels' limits."""
         return self.from_wheels(*self.to_wheels(*self.to_unicycle(command, heading)))
+
+    def step(
+        self,
+        command: Tensor,
+        heading: Tensor,
+        velocity: Tensor,
+        dt: float,
+        max_dv: float,
+        v_max: float,
+    ) -> tuple[Tensor, Tensor]:
+        """One step of unicycle robots executing ``command`` ``[2, n, B]`` through their wheels.
+
+        Args:
+            command: world-frame velocity commands ``[2, n, B]``.
+            heading: headings ``[n, B]`` (rad from +x).
+            velocity: the current velocities ``[2, n, B]``.
+            dt: step length (s).
+            max_dv: the largest change of forward speed in a step (m/s).
+            v_max: the largest forward speed (m/s).
+
+        Returns:
+            ``(velocity [2, n, B], heading [n, B])``: the move follows the step's mean heading;
+            the new headings are wrapped to ``[−π, π)``.
+        """
+        v, omega = self.execute(command.permute(1, 2, 0), heading)  # [n, B] each
+        along = torch.cos(heading) * velocity[0] + torch.sin(heading) * velocity[1]
+        v = along + (v - along).clamp(-max_dv, max_dv)
+        v = v.clamp(-v_max, v_max)
+        mid = heading + 0.5 * dt * omega
+        heading = torch.remainder(heading + dt * omega + math.pi, 2 * math.pi) - math.pi
+        return torch.stack([v * torch.cos(mid), v * torch.sin(mid)]), heading
 
 
 # Clearpath Husky-like: 0.555 m track, 0.165 m wheels, 1 m/s top speed (the simulator's v_max).

@@ -1,5 +1,6 @@
 """Formation templates: offsets ``[n, 2]`` in the team frame (travel direction +y), centred on
-their centroid (SPEC §3). A new formation is one function registered in ``FORMATIONS``."""
+their centroid (docs/definitions.md §3). A new formation is one function registered in
+``FORMATIONS``."""
 
 from __future__ import annotations
 
@@ -84,3 +85,21 @@ def template_edges(offsets: Tensor, factor: float = 1.5) -> Tensor:
     nearest = d.masked_fill(eye, float("inf")).min(dim=1).values
     limit = factor * torch.maximum(nearest[:, None], nearest[None, :])
     return (d <= limit + 1e-6) & ~eye
+
+
+def slots_at(offsets: Tensor, heading: Tensor) -> Tensor:
+    """Template ``offsets`` ``[n, 2]`` in the world frame ``[B, n, 2]``, the team's +y turned to
+    ``heading`` ``[B, 2]`` (unit vectors)."""
+    ox, oy = offsets[:, 0], offsets[:, 1]
+    hx, hy = heading[:, :1], heading[:, 1:]
+    return torch.stack([ox * hy + oy * hx, -ox * hx + oy * hy], -1)
+
+
+def check_slots_apart(offsets: Tensor, radius: float) -> None:
+    """Raises ``ValueError`` where two slots of ``offsets`` ``[n, 2]`` are closer than
+    ``2·radius``: robots of that radius would overlap in the formation."""
+    pair = torch.cdist(offsets, offsets) + 1e9 * torch.eye(len(offsets), device=offsets.device)
+    if float(pair.min()) < 2 * radius:
+        raise ValueError(
+            f"formation slots overlap: nearest pair {float(pair.min()):.3f} m < 2·radius"
+        )

@@ -1,10 +1,10 @@
 """Scripted controllers, batched over sub-envs: ``policy(sim) -> action [B, n, 2]``.
 
-``LeaderFollower`` is the L&F baseline of SPEC §5 (Reily et al., RSS 2020): the leader follows
-the corridor waypoints and slows down while followers lag; followers hold rigid template offsets
-from the leader, with short-range repulsion from walls and teammates. It keeps the nominal
-formation, so it solves wide corridors and is expected to jam where the corridor is narrower
-than the formation (the paper's L&F: SR 60–80 %).
+``LeaderFollower`` is the L&F baseline of docs/definitions.md §5 (Reily et al., RSS 2020): the
+leader follows the corridor waypoints and slows down while followers lag; followers hold rigid
+template offsets from the leader, with short-range repulsion from walls and teammates. It keeps
+the nominal formation, so it solves wide corridors and is expected to jam where the corridor is
+narrower than the formation (the paper's L&F: SR 60–80 %).
 
 ``Greedy`` is no baseline of the paper but a reference for the braking layer
 (``safety="brake"``): every robot heads for its own waypoint at full speed, with no formation
@@ -45,7 +45,7 @@ def repulsion(sim: CorridorFormationSim, reach: float, gain: float) -> Tensor:
 
 @dataclass
 class LeaderFollower:
-    """Leader-follower with rigid offsets (SPEC §5, L&F).
+    """Leader-follower with rigid offsets (docs/definitions.md §5, L&F).
 
     Args:
         gain: follower position gain (1/s) towards its slot.

@@ -2,8 +2,8 @@
 
 A preset is a function ``(n, generator, device, **team) -> (centreline [B,K,2], widths [B,K],
 after [B])`` registered in ``CORRIDORS``; ``after`` is the nominal distance from the exit to the
-goal centre. :func:`layout` then sizes the world to the team (SPEC §2: larger teams get a larger
-world) and places start and goal.
+goal centre. :func:`layout` then sizes the world to the team (docs/definitions.md §2: larger
+teams get a larger world) and places start and goal.
 """
 
 from __future__ import annotations
@@ -39,7 +39,8 @@ RANDOM_LEAD = 0.25  # straight lead-in and lead-out of a random corridor (m)
 
 @dataclass
 class RandomCorridorConfig:
-    """The distribution of ``random`` corridors (SPEC §2, §8), drawn per sub-env at each reset.
+    """The distribution of ``random`` corridors (docs/definitions.md §2, §8), drawn per sub-env
+    at each reset.
 
     A corridor of length ``length`` runs along +y (straight lead-in and lead-out of
     ``RANDOM_LEAD``) with a centreline bent by two sine modes of amplitude up to ``bend`` times
@@ -141,7 +142,8 @@ def _expand(c: Tensor, w: Tensor, after: float, n: int, device) -> tuple[Tensor,
 
 
 def narrowing(n: int, generator: torch.Generator | None, device, formation: str | None = None, **_):
-    """The authors' staircase (SPEC §2): the circle experiment's widths for ``circle``."""
+    """The authors' staircase (docs/definitions.md §2): the circle experiment's widths for
+    ``circle``."""
     if formation == "circle":
         c, w = staircase(NARROWING_CIRCLE_BREAKS, NARROWING_CIRCLE_WIDTHS)
     else:
@@ -289,3 +291,94 @@ def build(
     )
     world, start, goal = layout(c, w, after, team)
     return Corridor.from_centreline(c, w, world), start, goal
+
+
+def layout_along(corridor: Corridor, team: TeamExtent) -> tuple[Tensor, Tensor]:
+    """Start and goal centres ``[B, 2]`` for corridors of any direction (a user's
+    :class:`~envs.corridor.Corridor`): the start before the entry and the goal after the exit,
+    along the corridor's own axis, as far as :func:`layout` puts them for the presets."""
+    d = corridor.segment_tangents()
+    entry, exit_ = corridor.centreline[:, 0], corridor.centreline[:, -1]
+    start = entry - d[:, 0] * max(REF_GAP, team.front)
+    goal = exit_ + d[:, -1] * max(1.0, team.back + 0.3)
+    return start, goal
+
+
+def check_fits(corridor: Corridor, points: Tensor, radius: float, what: str) -> None:
+    """Raises ``ValueError`` unless robots of ``radius`` at ``points`` ``[B, n, 2]`` (the
+    ``what`` formation, for the message) lie inside the world box, clear of every wall."""
+    world = corridor.world[:, None]
+    outside = (points[..., 0] - radius < world[..., 0]) | (points[..., 0] + radius > world[..., 1])
+    outside |= (points[..., 1] - radius < world[..., 2]) | (points[..., 1] + radius > world[..., 3])
+    if outside.any():
+        raise ValueError(
+            f"the {what} formation does not fit inside the world box "
+            f"{corridor.world[0].tolist()}: enlarge the world or shorten the corridor"
+        )
+    dist, _ = corridor.wall_distance(points)
+    if (dist < radius).any():
+        raise ValueError(
+            f"the {what} formation touches a wall (clearance {float(dist.min()):.3f} m "
+            f"< radius {radius} m): enlarge the world box or move the corridor"
+        )
+
+
+def random_params(
+    corridor_name: str | None, params: RandomCorridorConfig | dict | None
+) -> RandomCorridorConfig | None:
+    """The distribution of ``corridor="random"``: ``params`` (a dict of its fields or a
+    :class:`RandomCorridorConfig`), its defaults when ``None``; ``None`` for any other
+    corridor, which takes no ``params``."""
+    if isinstance(params, dict):
+        params = RandomCorridorConfig(**params)
+    if params is not None and corridor_name != "random":
+        raise ValueError(
+            f"corridor_params is the distribution of corridor='random'; got corridor "
+            f"{corridor_name or 'a Corridor'!r}"
+        )
+    if params is None and corridor_name == "random":
+        params = RandomCorridorConfig()
+    return params
+
+
+def corridors_for(
+    corridor: str | Corridor,
+    num_envs: int,
+    team: TeamExtent,
+    generator: torch.Generator | None,
+    device: torch.device,
+    formation: str | None,
+    params: RandomCorridorConfig | None,
+    radius: float,
+) -> tuple[Corridor, Tensor, Tensor]:
+    """A simulator's ``num_envs`` corridors with their start and goal centres ``[B, 2]``.
+
+    ``corridor`` is a preset name (:func:`build`) or a user's :class:`Corridor` of batch 1
+    (shared by every sub-env) or ``num_envs``, whose start and goal are laid out along its own
+    axis (:func:`layout_along`). Raises ``ValueError`` where a corridor is narrower than a robot
+    of ``radius``.
+    """
+    if isinstance(corridor, str):
+        built, start, goal = build(corridor, num_envs, team, generator, device, formation, params)
+    elif isinstance(corridor, Corridor):
+        if corridor.batch_size not in (1, num_envs):
+            raise ValueError(
+                f"a Corridor passed to the sim needs batch size 1 or num_envs={num_envs}, "
+                f"got {corridor.batch_size}"
+            )
+        c = corridor.to(device)
+        idx = torch.zeros(num_envs, dtype=torch.long, device=device)
+        built = c.index(idx) if c.batch_size == 1 else c
+        start, goal = layout_along(built, team)
+    else:
+        raise ValueError(
+            f"corridor must be a preset name from {sorted(CORRIDORS)} or a Corridor, "
+            f"got {type(corridor).__name__}"
+        )
+    narrowest = float(built.min_width().min())
+    if narrowest < 2 * radius:
+        raise ValueError(
+            f"corridor narrower than one robot: free width {narrowest:.3f} m < robot "
+            f"diameter {2 * radius:.3f} m"
+        )
+    return built, start, goal

@@ -326,3 +326,12 @@ def test_reward_is_the_weighted_sum_of_terms_along_a_rollout(corridor, formation
         torch.testing.assert_close(terms["robot_collision"], -sim.robot_collision.float())
         torch.testing.assert_close(terms["wall_collision"], -sim.wall_collision.float())
         assert (terms["progress"].abs() <= sim.cfg.v_max + 1e-5).all()
+
+
+def test_reward_terms_come_in_the_order_of_reward_terms() -> None:
+    sim = CorridorFormationSim(2, 3, "wedge", "narrowing", seed=0)
+    assert list(sim.reward_terms) == list(REWARD_TERMS)  # before any step
+    sim.step(torch.zeros(2, 3, 2))
+    assert list(sim.reward_terms) == list(REWARD_TERMS)
+    sim.reset(torch.tensor([True, False]))
+    assert list(sim.reward_terms) == list(REWARD_TERMS)

@@ -1,0 +1,128 @@
+"""Wall segments laid out for the simulator's hot path: nearest-wall distances and ray casts.
+
+:class:`WallTable` holds each sub-env's wall segments (:attr:`envs.corridor.Corridor.walls`) in
+the simulator's internal layout (:mod:`envs.batched`) and answers, for robots at ``[2, n, B]``,
+the distance and vector to the nearest wall point, the vector to every segment, and the range
+along evenly spaced rays. :func:`envs.corridor.segment_distance` is the plain batch-first form
+of the same distance.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from envs.batched import dot
+
+__all__ = ["WallTable"]
+
+
+class WallTable:
+    """Wall segments laid out for the hot path (docs/definitions.md §1 distances, exactly).
+
+    Per sub-env, each segment ``a + t·e`` (``t`` in [0, 1]) is stored as ``[S, 1, B]`` tables,
+    sub-envs innermost, so that the distance from ``[2, n, B]`` points to every segment is a
+    dozen contiguous elementwise passes over reused ``[S, n, B]`` buffers. The nearest segment
+    is found with a single integer ``amin``: the squared distance's bit pattern (order
+    preserving for floats >= 0) with its lowest bits replaced by the segment index; the vector
+    to the nearest point is then gathered for that segment and the distance is its norm.
+
+    With ``ray_dirs`` ``[R, 2]`` it also casts those rays from the points
+    (:meth:`ray_ranges`), on ``[R, S, n, B]`` buffers, the terms that depend on the walls and
+    rays alone kept from one :meth:`update` to the next.
+    """
+
+    def __init__(self, walls: Tensor, n: int, ray_dirs: Tensor | None = None) -> None:
+        B, S = walls.shape[:2]
+        dev = walls.device
+        self._ray_dirs = ray_dirs
+        if ray_dirs is not None:
+            R = ray_dirs.shape[0]
+            self._ux, self._uy = ray_dirs.t()[:, :, None, None, None]  # [R, 1, 1, 1] each
+            self._safe = torch.empty(R, S, 1, B, device=dev)  # cross(u, e), kept off 0
+            self._parallel = torch.empty(R, S, 1, B, dtype=torch.bool, device=dev)
+        self._ray_buffers: tuple[Tensor, ...] | None = None  # made by the first ray cast
+        self._bits = max(1, (S - 1).bit_length())
+        self._a = torch.empty(2, S, 1, B, device=dev)
+        self._e = torch.empty(2, S, 1, B, device=dev)
+        self._proj = torch.empty(3, S, 1, B, device=dev)  # ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2
+        self._index = torch.arange(S, dtype=torch.int32, device=dev)[:, None, None]
+        self._t = torch.empty(S, n, B, device=dev)
+        self._d = torch.empty(2, S, n, B, device=dev)  # point -> nearest point of each segment
+        self._key = self._t.view(torch.int32)
+        self.update(torch.arange(B, device=dev), walls)
+
+    def update(self, idx: Tensor, walls: Tensor) -> None:
+        """Replaces the walls of sub-envs ``idx`` with ``walls`` ``[len(idx), S, 2, 2]``."""
+        a = walls[:, :, 0].permute(2, 1, 0).unsqueeze(2)  # [2, S, 1, m]
+        e = (walls[:, :, 1] - walls[:, :, 0]).permute(2, 1, 0).unsqueeze(2)
+        inv = 1.0 / (e[0] * e[0] + e[1] * e[1]).clamp_min(1e-12)
+        self._a[..., idx] = a
+        self._e[..., idx] = e
+        self._proj[..., idx] = torch.stack(
+            [e[0] * inv, e[1] * inv, -(a[0] * e[0] + a[1] * e[1]) * inv]
+        )
+        # Python-level views, made once: the hot path then issues no indexing calls.
+        self._ax, self._ay = self._a.unbind(0)
+        self._ex, self._ey = self._e.unbind(0)
+        self._fx, self._fy, self._c = self._proj.unbind(0)
+        self._dx, self._dy = self._d.unbind(0)
+        if self._ray_dirs is not None:
+            ex, ey = self._ex[..., idx], self._ey[..., idx]  # [S, 1, m]
+            denom = self._ux * ey - self._uy * ex  # [R, S, 1, m]
+            parallel = denom.abs() <= 1e-9
+            self._safe[..., idx] = torch.where(parallel, torch.full_like(denom, 1e-9), denom)
+            self._parallel[..., idx] = parallel
+
+    def ray_ranges(self, p: Tensor, ray_range: float) -> Tensor:
+        """``[R, n, B]`` distance from points ``p`` ``[2, n, B]`` to the nearest wall along each
+        ray, capped at ``ray_range``: the ray ``p + t·u`` meets segment ``a + s·e`` where
+        ``t = cross(a − p, e) / cross(u, e)`` and ``s = cross(a − p, u) / cross(u, e)``, a hit
+        when ``t ≥ 0`` and ``0 ≤ s ≤ 1`` (parallel ones never hit)."""
+        if self._ray_dirs is None:
+            raise ValueError("this WallTable casts no rays: build it with ray_dirs")
+        if self._ray_buffers is None:  # kept only by sims that cast rays
+            R, S, _, B = self._safe.shape
+            cast = (R, S, p.shape[1], B)
+            self._ray_buffers = (
+                *torch.empty(4, S, p.shape[1], B, device=p.device),  # a − p (x, y), cross, tmp
+                *torch.empty(3, *cast, device=p.device),  # t, s, tmp
+                *torch.empty(2, *cast, dtype=torch.bool, device=p.device),  # hit, condition
+            )
+        rel_x, rel_y, num, num_tmp, t, s, tmp, hit, cond = self._ray_buffers
+        torch.sub(self._ax, p[0], out=rel_x)
+        torch.sub(self._ay, p[1], out=rel_y)
+        torch.mul(rel_x, self._ey, out=num)
+        torch.mul(rel_y, self._ex, out=num_tmp)
+        torch.div(num.sub_(num_tmp), self._safe, out=t)
+        torch.mul(rel_x, self._uy, out=s)
+        torch.mul(rel_y, self._ux, out=tmp)
+        s.sub_(tmp).div_(self._safe)
+        torch.ge(t, 0.0, out=hit)
+        hit.logical_and_(torch.ge(s, 0.0, out=cond)).logical_and_(torch.le(s, 1.0, out=cond))
+        t.masked_fill_(hit.logical_not_(), ray_range).masked_fill_(self._parallel, ray_range)
+        return t.amin(dim=1).clamp_(max=ray_range)
+
+    def vectors(self, p: Tensor) -> Tensor:
+        """``[2, S, n, B]`` vector from points ``p`` ``[2, n, B]`` to the nearest point of
+        each segment (fresh tensors, the buffers of :meth:`distance` untouched)."""
+        px, py = p.unbind(0)
+        t = torch.addcmul(self._c, self._fx, px).addcmul_(self._fy, py).clamp_(0.0, 1.0)
+        return torch.stack(
+            [torch.addcmul(self._ax - px, t, self._ex), torch.addcmul(self._ay - py, t, self._ey)]
+        )
+
+    def distance(self, p: Tensor) -> tuple[Tensor, Tensor]:
+        """Nearest-wall distance ``[n, B]`` and vector to the nearest wall point ``[2, n, B]``
+        for points ``p`` ``[2, n, B]``."""
+        px, py = p.unbind(0)
+        t, dx, dy = self._t, self._dx, self._dy
+        torch.addcmul(self._c, self._fx, px, out=t).addcmul_(self._fy, py).clamp_(0.0, 1.0)
+        torch.sub(self._ax, px, out=dx).addcmul_(t, self._ex)
+        torch.sub(self._ay, py, out=dy).addcmul_(t, self._ey)
+        torch.mul(dx, dx, out=t).addcmul_(dy, dy)
+        bits = self._bits
+        key = self._key.bitwise_and_(~((1 << bits) - 1)).bitwise_or_(self._index)
+        k = key.amin(dim=0).bitwise_and_((1 << bits) - 1).long()
+        vec = self._d.gather(1, k.expand(2, 1, *k.shape)).squeeze(1)
+        return dot(vec, vec).sqrt_(), vec
