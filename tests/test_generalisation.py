@@ -1,6 +1,6 @@
-"""Tests for what generalisation needs (docs/definitions.md §8): the random-corridor distribution, disjoint
-training / validation / test splits, runs over several team sizes and formations, the
-curriculum, the end-of-run test and the thread count."""
+"""Tests for what generalisation needs (docs/definitions.md §8): the random-corridor
+distribution, disjoint training / validation / test splits, runs over several team sizes and
+formations, the curriculum, the end-of-run test and the thread count."""
 
 from __future__ import annotations
 
