@@ -85,13 +85,16 @@ class Corridor:
     # ----------------------------------------------------------------------------------------
     @property
     def batch_size(self) -> int:
+        """``B``, the number of corridors."""
         return self.centreline.shape[0]
 
     @property
     def device(self) -> torch.device:
+        """The device of every tensor."""
         return self.centreline.device
 
     def to(self, device: torch.device | str) -> Corridor:
+        """The same corridors on ``device``."""
         return Corridor(
             *(t.to(device) for t in (self.centreline, self.widths, self.world, self.walls))
         )

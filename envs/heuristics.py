@@ -22,10 +22,12 @@ from envs.scenario import CorridorFormationSim
 
 
 def _unit(v: Tensor) -> Tensor:
+    """``v`` ``[..., 2]`` scaled to unit length (zero stays near zero)."""
     return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
 def _clip(v: Tensor, limit: float) -> Tensor:
+    """``v`` ``[..., 2]`` clipped to norm ``limit``."""
     return v * (limit / v.norm(dim=-1, keepdim=True).clamp_min(limit))
 
 

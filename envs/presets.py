@@ -126,6 +126,7 @@ class TeamExtent:
 
     @classmethod
     def of(cls, offsets: Tensor, radius: float) -> TeamExtent:
+        """The extent of robots of ``radius`` at template ``offsets`` ``[n, 2]`` (m)."""
         return cls(
             front=float(offsets[:, 1].max()) + radius,
             back=float(-offsets[:, 1].min()) + radius,
@@ -134,6 +135,8 @@ class TeamExtent:
 
 
 def _expand(c: Tensor, w: Tensor, after: float, n: int, device) -> tuple[Tensor, Tensor, Tensor]:
+    """One corridor's centreline ``[K, 2]``, widths ``[K]`` and goal distance, repeated for
+    ``n`` sub-envs: ``([n, K, 2], [n, K], [n])``."""
     return (
         c.to(device).expand(n, -1, -1).clone(),
         w.to(device).expand(n, -1).clone(),

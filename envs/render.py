@@ -24,11 +24,14 @@ WALL_COLOUR = "0.25"
 
 
 def _colours(n: int):
+    """``n`` distinct robot colours."""
     cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
     return [cmap(i % cmap.N) for i in range(n)]
 
 
 def _setup(ax, sim: CorridorFormationSim, env_index: int):
+    """Draws sub-env ``env_index``'s corridor and goals on ``ax``; returns the robots'
+    colours."""
     return setup_axes(ax, sim.corridor, sim.goal[env_index], env_index)
 
 

@@ -3,15 +3,17 @@
 Every term is computed per robot with its natural sign (penalties negative) in the simulator's
 layout (:mod:`envs.batched`, ``[n, B]``), and the reward is the sum of the terms weighted by
 :class:`RewardConfig`. The task's reward hook
-(:meth:`envs.scenario.CorridorFormationSim.step`) assembles them in :data:`REWARD_TERMS` order:
+(``CorridorFormationSim._compute_rewards`` in :mod:`envs.scenario`) assembles them in
+:data:`REWARD_TERMS` order:
 
 - ``progress``: speed towards the robot's current target point (its waypoint or gate);
 - ``goal``: 1 on the step a robot first comes within ``goal_radius`` of its goal;
 - ``robot_collision`` / ``wall_collision``: −1 for a move blocked by a teammate / a wall;
-- ``gap``: the outermost robots' distance from ``radius + gap_target`` off the wall
-  (:func:`gap`);
-- ``spring``: the mean deviation of the pair distances from the template's (:func:`spring`);
-- ``damper``: the mean relative speed of the pairs (:func:`damper`).
+- ``gap``: ``−|d_i − (radius + gap_target)|`` for the two outermost robots in the corridor,
+  ``d_i`` the wall distance (:func:`gap`);
+- ``spring``: minus the mean deviation of the robot's pair distances from the template's
+  (:func:`spring`);
+- ``damper``: minus the mean relative speed of the robot's pairs (:func:`damper`).
 """
 
 from __future__ import annotations

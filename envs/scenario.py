@@ -317,7 +317,8 @@ class CorridorFormationSim:
 
     @property
     def _state_keys(self) -> tuple[str, ...]:
-        # Headings only where they matter: holonomic sims' states stay as they were.
+        """The attributes in ``state_dict()["robots"]``: the headings only with differential
+        drive, where they evolve (a holonomic sim's state holds none)."""
         return (*self._STATE, "_theta") if self._drive is not None else self._STATE
 
     def state_dict(self) -> dict:
