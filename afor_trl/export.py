@@ -357,7 +357,7 @@ def _limits(sim: ScenarioConfig, bounds: Any) -> dict[str, Any]:
         "safety_margin_m": sim.safety_margin,
         "safety_note": "brake: the policy was selected and tested with the braking layer "
         "between its command and the robot "
-        "(envs.scenario.CorridorFormationSim._safe_command: the speed towards each teammate "
+        "(envs.braking.BrakingLayer: the speed towards each teammate "
         "and wall capped so that the robot can still stop, at a_max/2, margin "
         "safety_margin_m); run the same layer on the robot. none: no layer",
     }
