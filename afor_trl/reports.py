@@ -69,33 +69,46 @@ def _seeds(row: dict[str, Any]) -> str:
 
 def table_lines(rows: list[dict[str, Any]], delta: str | None = None) -> list[str]:
     """``rows`` of :func:`afor_trl.evaluation.evaluate` as a Markdown table: the cell, the
-    method and the condition it was executed under, SR with each training seed's, team SR,
-    CFI at every δ of the rows (or only at ``delta``), ΔSR against the row of the same method
-    and cell under the first condition, and the oscillation figures."""
+    method, SR with each training seed's, team SR, CFI at every δ of the rows (or only at
+    ``delta``), the formation error and the oscillation figures; where the rows hold several
+    conditions, the condition each was executed under and ΔSR against the row of the same
+    method and cell under the first condition."""
     if not rows:
         return []
     deltas = [delta] if delta is not None else list(rows[0]["cfi"])
+    conditions = len({r["condition"] for r in rows}) > 1
     head = (
-        "| formation | corridor | n | method | seeds | condition | SR % | SR by seed | ΔSR | "
-        "team SR % | "
+        "| formation | corridor | n | method | seeds | "
+        + ("condition | " if conditions else "")
+        + "SR % | SR by seed | "
+        + ("ΔSR | " if conditions else "")
+        + "team SR % | "
         + " | ".join(f"CFI δ={d}" for d in deltas)
-        + " | accel (m/s²) | reversals (1/s) | path eff. |"
+        + " | formation error (m) | accel (m/s²) | reversals (1/s) | path eff. |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     first: dict[tuple, float] = {}
     for r in rows:
         key = (r["formation"], r["corridor"], r["n_robots"], r["method"])
         base = first.setdefault(key, r["sr"])
-        lines.append(
-            f"| {r['formation']} | {r['corridor']} | {r['n_robots']} | {r['method']} | "
-            f"{len(r['train_seeds']) or '–'} | {r['condition']} | "
-            f"{format_ci(r['sr'], r['sr_ci'])} | {_seeds(r)} | {r['sr'] - base:+.1f} | "
-            f"{format_ci(r['team_sr'], r['team_sr_ci'])} | "
-            + " | ".join(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in deltas)
-            + f" | {format_ci(r['osc_accel'], r['osc_accel_ci'], 3)}"
-            f" | {format_ci(r['osc_reversals'], r['osc_reversals_ci'], 3)}"
-            f" | {format_ci(r['path_efficiency'], r['path_efficiency_ci'], 3)} |"
-        )
+        cells = [
+            r["formation"],
+            r["corridor"],
+            str(r["n_robots"]),
+            r["method"],
+            str(len(r["train_seeds"]) or "–"),
+            *([r["condition"]] if conditions else []),
+            format_ci(r["sr"], r["sr_ci"]),
+            _seeds(r),
+            *([f"{r['sr'] - base:+.1f}"] if conditions else []),
+            format_ci(r["team_sr"], r["team_sr_ci"]),
+            *(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in deltas),
+            f"{r['formation_error']:.3f}",
+            format_ci(r["osc_accel"], r["osc_accel_ci"], 3),
+            format_ci(r["osc_reversals"], r["osc_reversals_ci"], 3),
+            format_ci(r["path_efficiency"], r["path_efficiency_ci"], 3),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 

@@ -9,7 +9,8 @@ description: >-
   teams through corridors and team sizes it never trained or was selected on? Held-out random
   corridors, the presets `narrowing`, `bridge`, `curved` and the user corridor, n = 3, 5, 7, 9.
   Each training seed is scored on its own run's test episodes, so that these rows are the
-  runs' own end-of-run tests.
+  runs' own end-of-run tests. How each policy was trained (command, frames, minutes, the
+  selected iteration): `checkpoints/manifest.json`; learning curves: `results/curves/default/`.
 report: study
 methods: [afor]
 formations: [circle, wedge, line]

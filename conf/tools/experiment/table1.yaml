@@ -7,7 +7,9 @@ description: >-
   Does AFOR keep its formation better than BL, DGNN and L&F while getting through, as the
   paper's Table I says? Every method's policies trained on random corridors for team sizes
   3-9, trained, selected and executed without the braking layer (the paper's setting),
-  scored on `narrowing` (the paper's corridor) and on held-out random corridors.
+  scored on `narrowing` (the paper's corridor) and on held-out random corridors. The
+  policies' learning curves: `results/curves/no_layer/`; `table1_trajectories_<formation>.png`:
+  the first test episode per method and corridor.
 report: table1
 methods: [afor, bl, dgnn, lf]
 formations: [circle, wedge, line]

@@ -4,7 +4,8 @@ name: team_sizes
 title: "Team sizes: CFI against δ"
 description: >-
   Does one AFOR policy keep the formation at every team size? The wedge policies of Table I
-  (random corridors, sizes 3-9, no braking layer) at n = 3, 5, 7, 9, CFI against δ.
+  (random corridors, sizes 3-9, no braking layer) at n = 3, 5, 7, 9, CFI against δ
+  (`team_sizes.png`: one curve per team size, with its 95 % band).
 report: team_sizes
 methods: [afor]
 formations: [wedge]
