@@ -195,7 +195,7 @@ def study_markdown(
     for formation in cfg.formations:
         chosen = [r for r in rows if r["formation"] == formation]
         if chosen:
-            lines += [f"## {formation}", "", *table_lines(chosen, f"{cfg.deltas[0]:g}"), ""]
+            lines += [f"## {formation}", "", *table_lines(chosen), ""]
     return "\n".join(lines)
 
 
