@@ -39,46 +39,10 @@ from afor_trl.config import Config, ConfigError, config_with_overrides, validate
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import formation_template, make_env, split_seed
 from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
-from envs.scenario import ScenarioConfig, feature_size
+from envs.features import FEATURE_REGISTRY, feature_size
+from envs.scenario import ScenarioConfig
 
 __all__ = ["ExportedPolicy", "export_policy", "main"]
-
-FEATURE_DOCS = {
-    "position": ("m", "world", "the robot's position p_i"),
-    "velocity": ("m/s", "world", "the robot's current velocity q_i"),
-    "goal": ("m", "world", "the robot's goal g_i (its template slot at the goal)"),
-    "goal_relative": ("m", "world", "g_i − p_i"),
-    "wall_distance": ("m", "-", "distance from the robot's centre to the nearest wall point"),
-    "wall_vector": ("m", "world", "vector from the robot's centre to the nearest wall point"),
-    "waypoint_direction": (
-        "-",
-        "world",
-        "unit vector to the robot's current waypoint: the nearest point of the next "
-        "centreline vertex's cross-section kept radius + gate_margin inside the walls "
-        "(waypoints=gate), or the vertex itself (waypoints=point); after the exit, its goal",
-    ),
-    "slot_offset": ("m", "team", "the robot's offset in the formation template"),
-    "teammate_vector": ("m", "world", "vector to the nearest teammate's centre"),
-    "in_corridor": ("-", "-", "1 between the corridor's entry and exit, else 0"),
-    "blocked": (
-        "-",
-        "-",
-        "two flags, 1 where the robot's last move was blocked by a teammate / by a wall "
-        "(a bump sensor's reading), 0 otherwise and after a reset",
-    ),
-    "rays": (
-        "m",
-        "world",
-        "range to the nearest wall along n_rays directions at angles 2πk/n_rays from +y "
-        "towards +x (k = 0 points along +y), capped at ray_range",
-    ),
-    "teammate_sectors": (
-        "m",
-        "world",
-        "centre distance to the nearest teammate in each of n_rays equal sectors, sector k "
-        "centred on ray k (angles 2πk/n_rays from +y towards +x), capped at ray_range",
-    ),
-}
 
 
 class ExportedPolicy(nn.Module):
@@ -311,10 +275,15 @@ def _interface(config: Config, observation_dim: int) -> dict[str, Any]:
     feature."""
     features = []
     for name in config.env.features:
-        units, frame, meaning = FEATURE_DOCS[name]
-        size = feature_size(name, config.env.n_rays)
+        feature = FEATURE_REGISTRY[name]
         features.append(
-            {"name": name, "size": size, "units": units, "frame": frame, "meaning": meaning}
+            {
+                "name": name,
+                "size": feature_size(name, config.env.n_rays),
+                "units": feature.units,
+                "frame": feature.frame,
+                "meaning": feature.description,
+            }
         )
     return {
         "inputs": {

@@ -43,11 +43,15 @@ class Feature:
         size: entries per robot; ``None`` for ``n_rays`` entries (one per ray or sector).
         compute: ``compute(sim) -> [size, n, B]`` from a
             :class:`~envs.scenario.CorridorFormationSim`'s current state.
-        description: what the entries are.
+        units: of the entries (``"-"``: none), as a deployment reads them.
+        frame: ``world``, ``team`` (the formation template's) or ``"-"``.
+        description: what the entries are (the exported policy's ``policy.json`` says it).
     """
 
     size: int | None
     compute: Callable[[CorridorFormationSim], Tensor]
+    units: str
+    frame: str
     description: str
 
 
@@ -83,42 +87,75 @@ def teammate_sectors(p: Tensor, self_pair: Tensor, n_rays: int, ray_range: float
 
 
 FEATURE_REGISTRY: dict[str, Feature] = {
-    "position": Feature(2, lambda sim: sim._p, "world-frame position (m)"),
-    "velocity": Feature(2, lambda sim: sim._v, "world-frame velocity (m/s)"),
-    "goal": Feature(2, lambda sim: sim._g, "the robot's goal: its template slot at the goal"),
-    "goal_relative": Feature(2, lambda sim: sim._g - sim._p, "from the robot to its goal"),
+    "position": Feature(2, lambda sim: sim._p, "m", "world", "the robot's position p_i"),
+    "velocity": Feature(2, lambda sim: sim._v, "m/s", "world", "the robot's current velocity q_i"),
+    "goal": Feature(
+        2, lambda sim: sim._g, "m", "world", "the robot's goal g_i (its template slot at the goal)"
+    ),
+    "goal_relative": Feature(2, lambda sim: sim._g - sim._p, "m", "world", "g_i − p_i"),
     "wall_distance": Feature(
-        1, lambda sim: sim._wall_dist.unsqueeze(0), "centre distance to the nearest wall point"
+        1,
+        lambda sim: sim._wall_dist.unsqueeze(0),
+        "m",
+        "-",
+        "distance from the robot's centre to the nearest wall point",
     ),
-    "wall_vector": Feature(2, lambda sim: sim._wall_vec, "to the nearest wall point"),
+    "wall_vector": Feature(
+        2,
+        lambda sim: sim._wall_vec,
+        "m",
+        "world",
+        "vector from the robot's centre to the nearest wall point",
+    ),
     "waypoint_direction": Feature(
-        2, lambda sim: sim._to_target_unit(), "unit vector to the robot's target point"
+        2,
+        lambda sim: sim._to_target_unit(),
+        "-",
+        "world",
+        "unit vector to the robot's current waypoint: the nearest point of the next "
+        "centreline vertex's cross-section kept radius + gate_margin inside the walls "
+        "(waypoints=gate), or the vertex itself (waypoints=point); after the exit, its goal",
     ),
-    "slot_offset": Feature(2, lambda sim: sim._off, "the robot's template offset"),
+    "slot_offset": Feature(
+        2, lambda sim: sim._off, "m", "team", "the robot's offset in the formation template"
+    ),
     "teammate_vector": Feature(
         2,
         lambda sim: nearest_teammate_vector(sim._p, sim._self_pair),
-        "to the nearest teammate's centre (zero for a team of one)",
+        "m",
+        "world",
+        "vector to the nearest teammate's centre",
     ),
     "in_corridor": Feature(
         1,
         lambda sim: sim._in_corridor().float().unsqueeze(0),
-        "1 between the corridor's entry and exit waypoints, else 0",
+        "-",
+        "-",
+        "1 between the corridor's entry and exit, else 0",
     ),
     "blocked": Feature(
         2,
         lambda sim: torch.stack([sim._robot_hit, sim._wall_hit]).float(),
-        "whether the last move was blocked by a teammate / by a wall (1 or 0)",
+        "-",
+        "-",
+        "two flags, 1 where the robot's last move was blocked by a teammate / by a wall "
+        "(a bump sensor's reading), 0 otherwise and after a reset",
     ),
     "rays": Feature(
         None,
         lambda sim: sim._walls.ray_ranges(sim._p, sim.cfg.ray_range),
-        "range to the nearest wall along n_rays world-frame rays, capped at ray_range",
+        "m",
+        "world",
+        "range to the nearest wall along n_rays directions at angles 2πk/n_rays from +y "
+        "towards +x (k = 0 points along +y), capped at ray_range",
     ),
     "teammate_sectors": Feature(
         None,
         lambda sim: teammate_sectors(sim._p, sim._self_pair, sim.cfg.n_rays, sim.cfg.ray_range),
-        "distance to the nearest teammate per sector around the rays, capped at ray_range",
+        "m",
+        "world",
+        "centre distance to the nearest teammate in each of n_rays equal sectors, sector k "
+        "centred on ray k (angles 2πk/n_rays from +y towards +x), capped at ray_range",
     ),
 }
 
