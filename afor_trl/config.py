@@ -133,16 +133,18 @@ def config_dir() -> Path:
     return installed if installed.is_dir() else Path(__file__).resolve().parent.parent / "conf"
 
 
-def compose_config(overrides: list[str] | None = None) -> DictConfig:
+def compose_config(overrides: list[str] | None = None, tool: str | None = None) -> DictConfig:
     """The config ``python -m afor_trl.train *overrides`` would run with, outside Hydra's app
-    (tests, notebooks). Hydra's own settings (``hydra.*``) are not included."""
+    (tests, notebooks); with ``tool`` (``evaluate``, ``experiments``), that command's config of
+    ``conf/tools/``. Hydra's own settings (``hydra.*``) are not included."""
     # Inside another Hydra app (afor_trl.evaluate), set its global state aside meanwhile.
     outer = GlobalHydra.instance()
     saved = outer.hydra if outer.is_initialized() else None
     outer.clear()
     try:
-        with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-            return compose(config_name="config", overrides=list(overrides or []))
+        folder = config_dir() if tool is None else config_dir() / "tools"
+        with initialize_config_dir(config_dir=str(folder), version_base=None):
+            return compose(config_name=tool or "config", overrides=list(overrides or []))
     finally:
         if saved is not None:
             GlobalHydra.instance().initialize(saved)

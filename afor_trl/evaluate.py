@@ -34,7 +34,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -149,18 +149,8 @@ class EvaluateConfig:
     @property
     def condition(self) -> Condition:
         """The condition the policies are executed under (``None`` fields: as trained)."""
-        return Condition(
-            safety=self.safety,
-            drive=self.drive,
-            obs_noise=self.obs_noise,
-            action_noise=self.action_noise,
-            stall_robot=self.stall_robot,
-            stall_step=self.stall_step,
-            execution=self.execution,
-            comm_radius=self.comm_radius,
-            message_drop=self.message_drop,
-            message_delay=self.message_delay,
-        )
+        keys = [f.name for f in fields(Condition) if f.name != "name"]
+        return Condition(**{key: getattr(self, key) for key in keys})
 
     @property
     def checkpoints(self) -> list[str]:

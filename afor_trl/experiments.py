@@ -39,7 +39,7 @@ import hydra
 import torch
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from afor_trl.checkpoint import (
     BEST_CHECKPOINT_NAME,
@@ -54,6 +54,7 @@ from afor_trl.config import (
     MAX_ROBOTS,
     MAX_SEED,
     ConfigError,
+    compose_config,
     config_dir,
     config_with_overrides,
     validate,
@@ -173,13 +174,7 @@ ConfigStore.instance().store(name="experiments_schema", node=ExperimentsConfig)
 def experiments_config(overrides: Sequence[str] = ()) -> ExperimentsConfig:
     """The config of ``python -m afor_trl.experiments <overrides>``, composed and validated
     (for the Python API and tests)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
-
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(str(config_dir() / "tools"), version_base=None):
-        cfg = compose("experiments", overrides=list(overrides))
+    cfg = compose_config(list(overrides), tool="experiments")
     try:
         return OmegaConf.to_object(cfg)
     except ValueError as err:
