@@ -168,6 +168,8 @@ OLDER_CONFIG_VALUES: dict[str, Any] = {
         "curriculum_start": 0.0,
         "curriculum_step": 0.1,
         "curriculum_threshold": 0.7,
+        "selection": "sr",
+        "select_min_sr": 0.98,
     },
     "env": {
         "waypoints": ScenarioConfig.waypoints,

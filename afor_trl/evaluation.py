@@ -56,13 +56,14 @@ from afor_trl.files import (
 from afor_trl.metrics import CFI_DELTAS, Episodes, bootstrap_ci, collect_episodes, episode_scores
 from afor_trl.modules import make_afor_actor_critic
 from envs import CORRIDORS, Corridor, formation_offsets
-from envs.heuristics import Greedy, LeaderFollower
+from envs.heuristics import Greedy, LeaderFollower, Reference
 
 __all__ = [
     "LEARNED",
     "METHODS",
     "SCRIPTED",
     "SEEDINGS",
+    "HELD_OUT_SHAPES",
     "SPLITS",
     "TEST_PRESETS",
     "Method",
@@ -88,10 +89,15 @@ SPLITS = {"train": 0, "validation": 1_000_003, "test": 2_000_003}
 TASK_STRIDE = 10_000_000  # > the largest offset + MAX_SEED: task blocks do not overlap
 TEST_PRESETS = ("narrowing", "bridge", "curved")
 USER = "user"  # the test cell of user_corridor()
+# Presets of shapes no training distribution draws (three sharp alternating corners, a room
+# between narrow doors), tested after the user corridor, so that the other cells keep their
+# index (and a run's test seeds) whatever is added here.
+HELD_OUT_SHAPES = ("zigzag",)
 LEARNED = ("afor", "bl", "dgnn")
-# Scripted controllers (envs.heuristics): L&F, the paper's baseline, and greedy, a reference
-# for the braking layer (every robot straight to its waypoint, no formation).
-SCRIPTED = {"lf": LeaderFollower, "greedy": Greedy}
+# Scripted controllers (envs.heuristics): L&F, the paper's baseline; greedy, a reference for
+# the braking layer (every robot straight to its waypoint, no formation); and reference, the
+# ceiling of formation keeping (the centreline and the template scaled to the usable width).
+SCRIPTED = {"lf": LeaderFollower, "greedy": Greedy, "reference": Reference}
 METHODS = (*LEARNED, *SCRIPTED)
 # shared: a cell's episodes depend on its corridor and team size only, so that every method,
 # formation and training seed meets the same corridors (comparisons); run: cell k of a list
@@ -100,6 +106,7 @@ SEEDINGS = ("shared", "run")
 _CORRIDOR_IDS = {name: k for k, name in enumerate(("narrowing", "bridge", "curved", "random"))}
 _CORRIDOR_IDS[USER] = 4
 _FILE_ID = 5
+_CORRIDOR_IDS["zigzag"] = 6
 
 
 def split_seed(split: str, seed: int, task: int = 0) -> int:
@@ -183,9 +190,11 @@ def test_cells(
     config: Config, team_sizes: Sequence[int] | None = None
 ) -> list[tuple[str, str, int]]:
     """``(corridor, formation, n_robots)`` of the test split: held-out ``random``, every preset
-    of :data:`TEST_PRESETS` the run did not train on and the user corridor, for each formation
-    of the run and each team size (the run's, or ``team_sizes``)."""
-    corridors = ["random", *(c for c in TEST_PRESETS if c != config.corridor.name), USER]
+    of :data:`TEST_PRESETS` the run did not train on, the user corridor and the shapes of
+    :data:`HELD_OUT_SHAPES`, for each formation of the run and each team size (the run's, or
+    ``team_sizes``)."""
+    presets = (c for c in TEST_PRESETS if c != config.corridor.name)
+    corridors = ["random", *presets, USER, *HELD_OUT_SHAPES]
     sizes = config.team_sizes if team_sizes is None else tuple(team_sizes)
     return [(c, f, n) for c in corridors for f in config.formation.names for n in sizes]
 
@@ -396,9 +405,9 @@ def summarise(
     (:func:`afor_trl.metrics.episode_scores`): means with 95 % intervals of a two-stage
     bootstrap over training seeds and episodes (:func:`~afor_trl.metrics.bootstrap_ci`);
     ``sr`` (robots at their goal with no collision event) and ``team_sr`` (episodes in which
-    every robot is) in percent, ``cfi`` ×100 by δ, the oscillation figures, ``formation_error``
-    (m, over every episode step, without an interval), ``episode_steps``, and each seed's
-    means (``per_seed``)."""
+    every robot is) in percent, ``cfi`` ×100 by δ, ``shape`` (ε ×100), the oscillation
+    figures, ``formation_error`` (m, over every episode step, without an interval),
+    ``episode_steps``, and each seed's means (``per_seed``)."""
 
     def stat(key: str, scale: float = 1.0) -> tuple[float, list[float]]:
         mean, (lo, hi) = bootstrap_ci([s[key] for s in scores])
@@ -418,6 +427,7 @@ def summarise(
     row["cfi"], row["cfi_ci"] = {}, {}
     for d in deltas:
         row["cfi"][f"{d:g}"], row["cfi_ci"][f"{d:g}"] = stat(f"cfi/{d:g}", 100)
+    row["shape"], row["shape_ci"] = stat("shape", 100)
     for key in ("osc_accel", "osc_reversals", "path_efficiency"):
         row[key], row[f"{key}_ci"] = stat(key)
     steps = torch.cat([s["steps"] for s in scores]).double()

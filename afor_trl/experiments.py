@@ -24,6 +24,7 @@ formation=<f> seed=<s> <train_overrides>``), into ``out/runs/``, and exported to
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -81,6 +82,7 @@ from envs import CORRIDORS, FORMATIONS
 __all__ = [
     "REPORTS",
     "ExperimentsConfig",
+    "Recipe",
     "experiments_config",
     "export_run",
     "find_policies",
@@ -93,6 +95,35 @@ log = logging.getLogger(__name__)
 
 REPORTS = {"table1": table1_markdown, "team_sizes": team_sizes_markdown, "study": study_markdown}
 RECIPE_CORRIDOR = "random"  # the learned methods' training corridors (the generalising recipe)
+ALL_RECIPES = "all"
+
+
+@dataclass
+class Recipe:
+    """One recipe of a study (``recipes.<name>`` of an experiment): how its learned methods'
+    policies were trained and where they are, and what they are scored on. A field left
+    ``None`` takes the experiment's own value of the same name.
+
+    Attributes:
+        description: what the recipe is, for the report.
+        checkpoints: the folder of its policy files.
+        corridor: the corridor its policies trained on (:func:`find_policies` keeps those).
+        train_overrides: of ``python -m afor_trl.train`` for ``source=train``.
+        corridors: the corridors it is scored on.
+        sizes: the team sizes it is scored at.
+        conditions: what every method is executed under.
+        method_conditions: a method's own condition instead of ``conditions`` (e.g. the
+            scripted references with the braking layer beside policies without it).
+    """
+
+    description: str = ""
+    checkpoints: str | None = None
+    corridor: str = RECIPE_CORRIDOR
+    train_overrides: list[str] | None = None
+    corridors: list[str] | None = None
+    sizes: list[int] | None = None
+    conditions: list[Condition] | None = None
+    method_conditions: dict[str, Condition] | None = None
 
 
 @dataclass
@@ -119,6 +150,12 @@ class ExperimentsConfig:
     train_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
     train_overrides: list[str] = field(default_factory=list)  # of the runs of source=train
+    # A method's own condition instead of `conditions` (e.g. greedy: {safety: brake}).
+    method_conditions: dict[str, Condition] = field(default_factory=dict)
+    # Recipes (name: Recipe): each one's policies scored on its own cells, every row tagged
+    # with its recipe; `recipe` picks one of them, or all. None: the keys above alone.
+    recipes: dict[str, Recipe] = field(default_factory=dict)
+    recipe: str = ALL_RECIPES
     plots: bool = True
     device: str = "cpu"
     threads: int = 1
@@ -158,6 +195,53 @@ class ExperimentsConfig:
             raise ValueError("seeding=run evaluates training runs: it takes no scripted method")
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        names = [*self.recipes, ALL_RECIPES]
+        if self.recipes and self.recipe not in names:
+            raise ValueError(f"recipe must be one of {names}, got {self.recipe!r}")
+        if not self.recipes and self.recipe != ALL_RECIPES:
+            raise ValueError(f"recipe={self.recipe!r}: experiment {self.name} has no recipes")
+        for name, r in self.recipes.items():
+            if r.corridor not in CORRIDORS:
+                raise ValueError(f"recipes.{name}.corridor must be one of {list(CORRIDORS)}")
+            bad = [c for c in r.corridors or [] if c not in (*CORRIDORS, USER)]
+            if bad:
+                raise ValueError(f"recipes.{name}.corridors: {bad} not among {list(CORRIDORS)}")
+        for name in [*self.method_conditions] + [
+            m for r in self.recipes.values() for m in (r.method_conditions or {})
+        ]:
+            if name not in METHODS:
+                raise ValueError(f"method_conditions: {name!r} is not a method of {METHODS}")
+
+    def for_recipe(self, name: str) -> ExperimentsConfig:
+        """This config with recipe ``name``'s fields in place of the experiment's own."""
+        recipe = self.recipes[name]
+        values = {
+            f: getattr(recipe, f)
+            for f in (
+                "checkpoints",
+                "train_overrides",
+                "corridors",
+                "sizes",
+                "conditions",
+                "method_conditions",
+            )
+            if getattr(recipe, f) is not None
+        }
+        return dataclasses.replace(self, **values, recipes={name: recipe}, recipe=name)
+
+    def recipe_configs(self) -> list[tuple[str | None, ExperimentsConfig]]:
+        """``(recipe name, config)`` of each recipe this run scores (``(None, self)``: an
+        experiment without recipes)."""
+        if not self.recipes:
+            return [(None, self)]
+        names = list(self.recipes) if self.recipe == ALL_RECIPES else [self.recipe]
+        return [(n, self.for_recipe(n)) for n in names]
+
+    def condition_of(self, method: str) -> list[Condition]:
+        """The conditions ``method`` is executed under."""
+        if method in self.method_conditions:
+            return [self.method_conditions[method]]
+        return self.conditions
 
     def command(self) -> str:
         """The command line that makes this experiment (its Hydra overrides, when run so)."""
@@ -186,9 +270,11 @@ def policy_name(method: str, formation: str, sizes: Sequence[int], corridor: str
     return f"{method}_{formation}_n{'-'.join(map(str, sizes))}_{corridor}_s{seed}.pt"
 
 
-def find_policies(folders: Sequence[Path]) -> dict[tuple[str, str, int], list[Path]]:
+def find_policies(
+    folders: Sequence[Path], corridor: str = RECIPE_CORRIDOR
+) -> dict[tuple[str, str, int], list[Path]]:
     """The recipe's policies in ``folders``, by ``(method, formation, seed)``: those trained
-    on ``random`` corridors for a single formation, as policy files (``*.pt``) or as training
+    on ``corridor`` for a single formation, as policy files (``*.pt``) or as training
     runs' ``best_checkpoint.pt`` (a folder of run directories, e.g. a sweep's)."""
     found: dict[tuple[str, str, int], list[Path]] = {}
     for folder in folders:
@@ -201,7 +287,7 @@ def find_policies(folders: Sequence[Path]) -> dict[tuple[str, str, int], list[Pa
                 continue
             config = state["config"]
             formations = config["formation"]["name"]
-            if config["corridor"]["name"] != RECIPE_CORRIDOR or isinstance(formations, list):
+            if config["corridor"]["name"] != corridor or isinstance(formations, list):
                 continue
             key = (config["algo"]["name"], formations, int(config["seed"]))
             found.setdefault(key, []).append(path)
@@ -261,6 +347,11 @@ def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: 
     """Trains one missing policy with the recipe (a subprocess, as a user would run it) and
     exports its best checkpoint (chosen on the validation split) to ``out/checkpoints``."""
     run_dir = out / "runs" / f"{method}_{formation}_s{seed}"
+    notes = {}
+    if cfg.recipes:  # one recipe (ExperimentsConfig.for_recipe)
+        (recipe,) = cfg.recipes
+        run_dir = out / "runs" / recipe / run_dir.name
+        notes["recipe"] = f"{recipe}: {cfg.recipes[recipe].description}".strip()
     overrides = [f"algo={method}", f"formation={formation}", f"seed={seed}", *cfg.train_overrides]
     command = [sys.executable, "-m", "afor_trl.train", *overrides, f"hydra.run.dir={run_dir}"]
     finished = all((run_dir / name).is_file() for name in (BEST_CHECKPOINT_NAME, TEST_METRICS_NAME))
@@ -270,20 +361,29 @@ def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: 
         done = subprocess.run(command, env=env, check=False)
         if done.returncode != 0:
             raise RuntimeError(f"training failed (exit {done.returncode}): {' '.join(command)}")
+    folder = _export_folder(cfg, out)
     entry = export_run(
         run_dir,
-        out / "checkpoints",
+        folder,
         command="python -m afor_trl.train " + " ".join(overrides),
         code_version=code_version(),
+        **notes,
     )
-    return out / "checkpoints" / entry["file"]
+    return folder / entry["file"]
+
+
+def _export_folder(cfg: ExperimentsConfig, out: Path) -> Path:
+    """Where ``source=train`` exports the policies it trains: ``out/checkpoints``, or with a
+    recipe ``out/checkpoints/<recipe>``."""
+    return out / "checkpoints" / (next(iter(cfg.recipes)) if cfg.recipes else "")
 
 
 def _methods(cfg: ExperimentsConfig, out: Path) -> tuple[dict[tuple[str, str], Method], list[str]]:
     """The policies of every learned method × formation (missing ones trained with
     ``source=train``) and the list of what is missing."""
-    folders = [Path(cfg.checkpoints), out / "checkpoints"]
-    found = find_policies([f for f in folders if f.is_dir()])
+    folders = [Path(cfg.checkpoints), _export_folder(cfg, out)]
+    corridor = next(iter(cfg.recipes.values())).corridor if cfg.recipes else RECIPE_CORRIDOR
+    found = find_policies([f for f in folders if f.is_dir()], corridor)
     methods, missing = {}, []
     for m in (m for m in cfg.methods if m in LEARNED):
         for f in cfg.formations:
@@ -320,7 +420,7 @@ def _evaluate_all(
                         method = methods.get((m, formation))
                     if method is None:
                         continue
-                    for condition in cfg.conditions:
+                    for condition in cfg.condition_of(m):
                         row, episodes = evaluate_cell(
                             method,
                             (corridor, formation, n),
@@ -331,6 +431,8 @@ def _evaluate_all(
                             condition=condition,
                             seeding=cfg.seeding,
                         )
+                        if cfg.recipes:
+                            row["recipe"] = next(iter(cfg.recipes))
                         rows.append(row)
                         shown.setdefault((m, formation, corridor, n), episodes)
                         log.info(
@@ -352,16 +454,23 @@ def run(cfg: ExperimentsConfig, out: Path) -> list[dict[str, Any]]:
     torch.set_num_threads(cfg.threads)
     out.mkdir(parents=True, exist_ok=True)
     tick = time.perf_counter()
-    methods, missing = _methods(cfg, out)
+    rows, shown, missing = [], [], []
+    for name, recipe_cfg in cfg.recipe_configs():
+        methods, lacking = _methods(recipe_cfg, out)
+        missing += [f"{name}: {m}" if name else m for m in lacking]
+        recipe_rows, recipe_shown = _evaluate_all(recipe_cfg, methods)
+        rows += recipe_rows
+        shown.append((name, recipe_cfg, recipe_shown))
     if missing:
         log.warning("no policy file for: %s (use source=train)", "; ".join(missing))
-    rows, shown = _evaluate_all(cfg, methods)
     seconds = time.perf_counter() - tick
     (out / f"{cfg.name}.json").write_text(json.dumps(rows, indent=1))
     (out / f"{cfg.name}.md").write_text(REPORTS[cfg.report](rows, cfg, missing, seconds))
     if cfg.plots and cfg.report == "table1":
-        for formation in cfg.formations:
-            plot_methods(shown, formation, cfg, out / f"{cfg.name}_trajectories_{formation}.png")
+        for name, recipe_cfg, episodes in shown:
+            for formation in cfg.formations:
+                stem = "_".join([cfg.name, *([name] if name else []), "trajectories", formation])
+                plot_methods(episodes, formation, recipe_cfg, out / f"{stem}.png")
     elif cfg.plots and cfg.report == "team_sizes":
         plot_team_sizes(rows, cfg, out / f"{cfg.name}.png")
     log.info("%d rows in %.0f s; wrote %s", len(rows), seconds, out)

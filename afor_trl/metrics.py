@@ -21,6 +21,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from envs.corridor import Corridor
+from envs.rewards import free_width, wall_margin
 
 __all__ = [
     "CFI_DELTAS",
@@ -29,9 +30,7 @@ __all__ = [
     "bootstrap_ci",
     "cfi",
     "collect_episodes",
-    "episode_metrics",
     "episode_scores",
-    "evaluate",
     "formation_error",
     "free_width",
     "oscillation",
@@ -93,61 +92,6 @@ def formation_error(position: Tensor, desired: Tensor) -> Tensor:
     return (desired[i, j] - distance).abs().mean(-1)
 
 
-def episode_metrics(rollout: TensorDictBase, desired: Tensor) -> dict[str, float]:
-    """Metrics of the first episode of each sub-env of a ``[B, T]`` rollout in which every
-    sub-env ends at least one episode (``T`` ≥ the env's ``max_steps``).
-
-    Args:
-        rollout: ``env.rollout(max_steps, policy, break_when_any_done=False)``.
-        desired: ``[n, n]`` template distances ``d_ij``.
-
-    Returns:
-        ``sr``, ``team_success``, ``formation_error`` (mean over the episodes' steps),
-        ``return`` (per robot, mean over robots and episodes) and ``episode_steps``.
-    """
-    done = rollout.get(("next", "done")).squeeze(-1)  # [B, T]
-    if not done.any(-1).all():
-        raise ValueError("every sub-env of the rollout must end an episode; roll out longer")
-    # Steps up to and including each sub-env's first done.
-    in_episode = (done.cumsum(-1) - done.long()) == 0  # [B, T]
-    last = done.long().argmax(-1)  # [B]
-    envs = torch.arange(done.shape[0], device=done.device)
-    at_goal = _flag(rollout, "at_goal")[envs, last]  # [B, n]
-    collided = (_collided(rollout) & in_episode.unsqueeze(-1)).any(1)  # [B, n]
-    success = at_goal & ~collided
-    steps = in_episode.float()
-    error = formation_error(rollout.get(("next", "agents", "position")), desired)  # [B, T]
-    reward = rollout.get(("next", "agents", "reward")).squeeze(-1)  # [B, T, n]
-    return {
-        "sr": success.float().mean().item(),
-        "team_success": success.all(-1).float().mean().item(),
-        "formation_error": ((error * steps).sum() / steps.sum()).item(),
-        "return": (reward * steps.unsqueeze(-1)).sum(1).mean().item(),
-        "episode_steps": steps.sum(-1).mean().item(),
-    }
-
-
-@torch.no_grad()
-def evaluate(
-    env: EnvBase,
-    policy: Callable[[TensorDictBase], TensorDictBase],
-    max_steps: int,
-    desired: Tensor,
-    seed: int,
-) -> dict[str, float]:
-    """One episode per sub-env of ``env`` with the deterministic policy (the mode of its
-    distribution), from episodes fixed by ``seed``, so that evaluations are comparable across
-    training. Draws nothing from the global torch RNG (training's stream is left as it is).
-
-    Returns:
-        :func:`episode_metrics` of the rollout.
-    """
-    env.set_seed(seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        rollout = env.rollout(max_steps, policy, break_when_any_done=False)
-    return episode_metrics(rollout, desired)
-
-
 # ---------------------------------------------------------------------------------------------
 # Formation integrity (CFI) and oscillation, docs/definitions.md §6, on whole episodes
 
@@ -173,36 +117,6 @@ def template_width(template: Tensor) -> float:
     """``W*``: the template's extent (centre to centre) across the direction of travel (the
     team frame's x axis, docs/definitions.md §3)."""
     return float(template[:, 0].max() - template[:, 0].min())
-
-
-def free_width(corridor: Corridor, position: Tensor) -> tuple[Tensor, Tensor]:
-    """The corridor's free width where the team is and its lateral axis at the team centroid.
-
-    Args:
-        corridor: ``E`` corridors, one per episode.
-        position: ``[E, T, n, 2]``.
-
-    Returns:
-        ``(w [E, T], lateral [E, T, 2])``: ``w`` the narrowest free width over the team's
-        extent along the corridor (the robots inside it, and every width vertex between the
-        rearmost and the foremost of them); the world width while no robot is inside.
-    """
-    E, T, n, _ = position.shape
-    s, width, _, inside = corridor.project(position.reshape(E, T * n, 2))
-    s, width, inside = (v.reshape(E, T, n) for v in (s, width, inside))
-    big = torch.finfo(s.dtype).max
-    w = torch.where(inside, width, torch.full_like(width, big)).amin(-1)  # [E, T]
-    lo = torch.where(inside, s, torch.full_like(s, big)).amin(-1)
-    hi = torch.where(inside, s, torch.full_like(s, -big)).amax(-1)
-    seg = (corridor.centreline[:, 1:] - corridor.centreline[:, :-1]).norm(dim=-1)
-    vertex_s = torch.cat([seg.new_zeros(E, 1), seg.cumsum(-1)], -1)  # [E, K]
-    between = (vertex_s[:, None] >= lo[..., None]) & (vertex_s[:, None] <= hi[..., None])
-    widths = corridor.widths[:, None].expand(E, T, -1)
-    w = torch.minimum(w, torch.where(between, widths, torch.full_like(widths, big)).amin(-1))
-    world = (corridor.world[:, 1] - corridor.world[:, 0])[:, None].expand(E, T)
-    w = torch.where(inside.any(-1), w, world)
-    _, _, lateral, _ = corridor.project(position.mean(-2))  # [E, T, 2]
-    return w, lateral
 
 
 def cfi(
@@ -246,7 +160,7 @@ def cfi(
     w, lateral = free_width(corridor, position)
     lat = (position * lateral.unsqueeze(-2)).sum(-1)  # [E, T, n]
     width = lat.amax(-1) - lat.amin(-1)
-    target = torch.clamp(w - 4 * radius, max=template_width(template))
+    target = torch.clamp(w - 2 * wall_margin(radius), max=template_width(template))
     miss = (width - target).abs()
     eps = shape_integrity(position, template.to(position))
     out = {}
@@ -443,18 +357,21 @@ def collect_episodes(
 def episode_scores(episodes: Episodes, deltas: Sequence[float] = CFI_DELTAS) -> dict[str, Tensor]:
     """Every figure of docs/definitions.md §6 for each episode, ``[E]`` each: ``sr`` (the
     fraction of its robots that succeed), ``team_sr`` (1 where all do), ``formation_error``
-    (m, mean over its steps), ``steps`` (its length), ``cfi/<δ>`` (:func:`cfi`) and the
+    (m, mean over its steps), ``steps`` (its length), ``shape`` (:func:`shape_integrity` ε, mean
+    over its steps), ``cfi/<δ>`` (:func:`cfi`) and the
     :func:`oscillation` figures."""
     ep = episodes
     after = ep.position[:, 1:]
     desired = torch.cdist(ep.template, ep.template).to(after)
     steps = ep.valid.float()
     error = (formation_error(after, desired) * steps).sum(-1) / steps.sum(-1)
+    shape = shape_integrity(after, ep.template.to(after))
     scores = {
         "sr": ep.success.float().mean(-1),
         "team_sr": ep.success.all(-1).float(),
         "formation_error": error,
         "steps": steps.sum(-1),
+        "shape": (shape * steps).sum(-1) / steps.sum(-1),
     }
     for d, value in cfi(after, ep.valid, ep.corridor, ep.template, ep.radius, deltas).items():
         scores[f"cfi/{d:g}"] = value

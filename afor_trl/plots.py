@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from afor_trl.metrics import Episodes, free_width, template_width
+from afor_trl.metrics import CFI_DELTAS, Episodes, free_width, template_width
 
 if TYPE_CHECKING:
     from afor_trl.experiments import ExperimentsConfig
@@ -173,12 +173,14 @@ def plot_learning_curve(history: Sequence[dict[str, float]], path: Path) -> None
         ]
         return [p[0] for p in pairs], [p[1] for p in pairs]
 
-    fig = Figure(figsize=(10, 7))
-    axes = fig.subplots(2, 2, sharex=True)
+    fig = Figure(figsize=(14, 7))
+    axes = fig.subplots(2, 3, sharex=True)
     panels = (
         ("reward per robot-step", ("train/reward",)),
         ("success rate", ("train/sr", "eval/sr", "eval/team_success")),
         ("losses (symlog)", ("loss/objective", "loss/critic")),
+        ("eval CFI and shape integrity", (*(f"eval/cfi/{d:g}" for d in CFI_DELTAS), "eval/shape")),
+        ("eval smoothness", ("eval/osc_accel", "eval/osc_reversals")),
         ("eval formation error (m)", ("eval/formation_error",)),
     )
     for ax, (title, names) in zip(axes.flat, panels, strict=True):

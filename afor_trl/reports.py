@@ -205,15 +205,17 @@ def _overlap(a: Sequence[float], b: Sequence[float]) -> bool:
 
 def claims(rows: list[dict[str, Any]], deltas: Sequence[float]) -> list[str]:
     """The paper's claims (a) and (b) checked on ``rows``: AFOR's CFI above every other
-    method's at every δ, and AFOR's acceleration below BL's, each cell by cell; a difference
-    counts only where the 95 % intervals do not overlap."""
+    method's (BL, DGNN, L&F and greedy where present) at every δ, and AFOR's acceleration below
+    BL's, each cell by cell; a difference counts only where the 95 % intervals do not overlap.
+    Where the scripted reference is present, also whether AFOR's CFI is within 5 points of
+    its at every δ."""
     lines = []
     by = {(r["method"], r["formation"], r["corridor"], r["n_robots"]): r for r in rows}
     for (m, f, c, n), afor in sorted(by.items()):
         if m != "afor":
             continue
         verdicts = []
-        for other in ("bl", "dgnn", "lf"):
+        for other in ("bl", "dgnn", "lf", "greedy"):
             r = by.get((other, f, c, n))
             if r is None:
                 continue
@@ -242,6 +244,17 @@ def claims(rows: list[dict[str, Any]], deltas: Sequence[float]) -> list[str]:
                 verdicts.append("less acceleration than BL: **not shown** (intervals overlap)")
             else:
                 verdicts.append("less acceleration than BL: **does not hold** (AFOR's is higher)")
+        ref = by.get(("reference", f, c, n))
+        if ref is not None:
+            gaps = {d: ref["cfi"][d] - afor["cfi"][d] for d in (f"{d:g}" for d in deltas)}
+            worst = max(gaps.values())
+            verdicts.append(
+                "within 5 points of the reference's CFI at every δ: "
+                + ("**holds**" if worst <= 5 else "**does not hold**")
+                + " (reference − AFOR: "
+                + ", ".join(f"{gap:+.1f} at δ = {d}" for d, gap in gaps.items())
+                + ")"
+            )
         sr = "SR 100 %: " + (
             "**holds**" if afor["sr"] >= 100 else f"**does not hold** ({afor['sr']:.1f} %)"
         )
@@ -249,39 +262,57 @@ def claims(rows: list[dict[str, Any]], deltas: Sequence[float]) -> list[str]:
     return lines
 
 
-def table1_markdown(
-    rows: list[dict[str, Any]], cfg: ExperimentsConfig, missing: list[str], seconds: float
-) -> str:
-    ds = [f"{d:g}" for d in cfg.deltas]
-    lines = [f"# {cfg.title}", "", *header(cfg, missing, seconds)]
-    for corridor in cfg.corridors:
+def _table1_section(rows: list[dict[str, Any]], deltas: Sequence[float], level: str) -> list[str]:
+    """One recipe's part of :func:`table1_markdown`: a table per corridor, then the claims."""
+    ds = [f"{d:g}" for d in deltas]
+    lines = []
+    for corridor in dict.fromkeys(r["corridor"] for r in rows):
         paper = corridor == "narrowing" and ds == ["0.5", "0.3", "0.1", "0.03"]
-        title = "the paper's corridor" if corridor == "narrowing" else "held-out corridors"
+        title = "the paper's corridor" if corridor == "narrowing" else "held-out"
         head = (
-            "| formation | method | seeds | SR % | team SR % | "
+            "| formation | n | method | seeds | SR % | team SR % | "
             + " | ".join(f"CFI δ={d}" for d in ds)
-            + " | accel | reversals | path eff. |"
+            + " | shape ε | accel | reversals | path eff. |"
             + (" paper SR | paper CFI .5/.3/.1/.03 |" if paper else "")
         )
-        lines += [f"## `{corridor}` ({title})", "", head, "|" + "---|" * (head.count("|") - 1)]
+        lines += [f"{level} `{corridor}` ({title})", "", head, "|" + "---|" * (head.count("|") - 1)]
         for r in (r for r in rows if r["corridor"] == corridor):
             cells = [
                 r["formation"],
+                str(r["n_robots"]),
                 r["method"],
                 str(len(r["train_seeds"]) or "–"),
                 format_ci(r["sr"], r["sr_ci"]),
                 format_ci(r["team_sr"], r["team_sr_ci"]),
                 *(format_ci(r["cfi"][d], r["cfi_ci"][d]) for d in ds),
+                format_ci(r["shape"], r["shape_ci"]) if "shape" in r else "–",
                 format_ci(r["osc_accel"], r["osc_accel_ci"], 3),
                 format_ci(r["osc_reversals"], r["osc_reversals_ci"], 3),
                 format_ci(r["path_efficiency"], r["path_efficiency_ci"], 3),
             ]
             if paper:
-                sr, cfi = PAPER_TABLE1[(r["method"], r["formation"])]
-                cells += [str(sr), "/".join(map(str, cfi))]
+                sr, cfi = PAPER_TABLE1.get((r["method"], r["formation"]), ("–", ("–",) * 4))
+                cells += [str(sr) if r["n_robots"] == 5 else "–", "/".join(map(str, cfi))]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["## The paper's claims, cell by cell", "", *claims(rows, cfg.deltas), ""]
+    lines += [f"{level} The paper's claims, cell by cell", "", *claims(rows, deltas), ""]
+    return lines
+
+
+def table1_markdown(
+    rows: list[dict[str, Any]], cfg: ExperimentsConfig, missing: list[str], seconds: float
+) -> str:
+    """Table I: per recipe (when the study has recipes), a table per corridor with the paper's
+    numbers beside ours on ``narrowing``, then the paper's claims checked (:func:`claims`)."""
+    lines = [f"# {cfg.title}", "", *header(cfg, missing, seconds)]
+    recipes = list(dict.fromkeys(r.get("recipe") for r in rows))
+    for recipe in recipes:
+        chosen = [r for r in rows if r.get("recipe") == recipe]
+        level = "##"
+        if recipe is not None:
+            lines += [f"## Recipe `{recipe}`", "", cfg.recipes[recipe].description.strip(), ""]
+            level = "###"
+        lines += _table1_section(chosen, cfg.deltas, level)
     return "\n".join(lines)
 
 

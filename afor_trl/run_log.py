@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from afor_trl.config import LoggerKind, LoggerOptions
+from afor_trl.metrics import CFI_DELTAS
 from afor_trl.plots import plot_learning_curve
 from envs import REWARD_TERMS
 
@@ -46,8 +47,12 @@ METRICS = (
     "eval/sr",
     "eval/team_success",
     "eval/formation_error",  # m, mean over pairs and steps
-    "eval/return",
     "eval/episode_steps",
+    *(f"eval/cfi/{d:g}" for d in CFI_DELTAS),  # in [0, 1]
+    "eval/shape",  # shape integrity ε in [0, 1]
+    "eval/osc_accel",  # m/s², mean over robots and steps
+    "eval/osc_reversals",  # lateral velocity reversals per robot-second
+    "eval/formation_score",  # afor_trl.selection.formation_score
 )
 METRICS_FILE = "metrics.csv"
 LEARNING_CURVE_FILE = "learning_curve.png"

@@ -27,6 +27,7 @@ from torch import Tensor
 
 from afor_trl.files import FILE, load_corridor_file, load_formation_file
 from afor_trl.modules import AGGREGATIONS
+from afor_trl.selection import SELECTIONS
 from envs import (
     CORRIDORS,
     FORMATIONS,
@@ -181,6 +182,13 @@ class CorridorConfig:
     vertices: int | None = None
     difficulty: float | None = None
     open_curriculum: bool | None = None
+    turns: list[int] | None = None
+    turn_angle: list[float] | None = None
+    turn_radius: list[float] | None = None
+    sharp_fraction: float | None = None
+    rooms: list[int] | None = None
+    room_width: list[float] | None = None
+    room_length: list[float] | None = None
     path: str | None = None  # name=file: a YAML/JSON corridor file (afor_trl.files)
 
     def __post_init__(self) -> None:
@@ -344,6 +352,11 @@ class TrainConfig:
     target_kl: float | None
     eval_every: int  # iterations; 0: only after the last one
     eval_episodes: int
+    # Which validation best_checkpoint.pt keeps (afor_trl.selection): "formation", a validation
+    # SR of at least select_min_sr first, then the formation score (CFI, acceleration,
+    # reversals); "sr", SR, team success, formation error (policies trained before).
+    selection: str
+    select_min_sr: float
     checkpoint_every: int  # iterations; a checkpoint is always written at the end
     stagger_episodes: bool  # first episodes truncated at random times (see the sim)
     # The end-of-run test of best_checkpoint.pt on the test split (afor_trl.evaluation):
@@ -380,7 +393,14 @@ class TrainConfig:
             not self.test_team_sizes or min(self.test_team_sizes) < 2
         ):
             raise ValueError(f"test_team_sizes must be team sizes >= 2, got {self.test_team_sizes}")
-        for name in ("curriculum_start", "curriculum_step", "curriculum_threshold"):
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {list(SELECTIONS)}, got {self.selection!r}")
+        for name in (
+            "curriculum_start",
+            "curriculum_step",
+            "curriculum_threshold",
+            "select_min_sr",
+        ):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         for name in ("entropy_coef", "critic_coef", "eval_every", "test_episodes"):

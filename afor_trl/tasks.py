@@ -22,7 +22,8 @@ from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from afor_trl.config import Config, TrainConfig
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import formation_template, make_env, split_seed
-from afor_trl.metrics import SuccessTracker, evaluate
+from afor_trl.metrics import CFI_DELTAS, SuccessTracker, collect_episodes, episode_scores
+from afor_trl.selection import formation_score
 
 __all__ = [
     "Task",
@@ -31,6 +32,7 @@ __all__ = [
     "set_difficulty",
     "task_objects",
     "validate_policy",
+    "VALIDATION_METRICS",
 ]
 
 
@@ -142,11 +144,32 @@ def set_difficulty(tasks: list[Task], difficulty: float) -> None:
         task.env.sim.corridor_params.difficulty = difficulty
 
 
+VALIDATION_METRICS = {  # validation name: episode_scores key
+    "sr": "sr",
+    "team_success": "team_sr",
+    "formation_error": "formation_error",
+    "episode_steps": "steps",
+    **{f"cfi/{d:g}": f"cfi/{d:g}" for d in CFI_DELTAS},
+    "shape": "shape",
+    "osc_accel": "osc_accel",
+    "osc_reversals": "osc_reversals",
+}
+
+
 def validate_policy(tasks: list[Task], actor: nn.Module, max_steps: int) -> dict[str, float]:
-    """The validation metrics of ``actor`` on every task's episodes: each metric's mean over the
-    tasks, and with several tasks ``sr/<task>`` for each."""
-    per_task = [evaluate(t.eval_env, actor, max_steps, t.desired, t.eval_seed) for t in tasks]
-    metrics = {k: sum(m[k] for m in per_task) / len(per_task) for k in per_task[0]}
+    """The validation metrics of ``actor`` on every task's episodes (deterministic, through
+    the evaluation path's :func:`~afor_trl.metrics.collect_episodes` and
+    :func:`~afor_trl.metrics.episode_scores`): SR and team success (fractions), formation
+    error (m), episode steps, CFI at every δ and shape integrity ε (in [0, 1]), mean
+    acceleration (m/s²) and lateral reversals (per robot-second), each the mean over the
+    tasks of its mean over episodes, and the :func:`~afor_trl.selection.formation_score` of
+    those; with several tasks also ``sr/<task>``."""
+    per_task = []
+    for t in tasks:
+        scores = episode_scores(collect_episodes(t.eval_env, actor, t.eval_seed, max_steps))
+        per_task.append({k: scores[v].nanmean().item() for k, v in VALIDATION_METRICS.items()})
+    metrics = {k: sum(m[k] for m in per_task) / len(per_task) for k in VALIDATION_METRICS}
+    metrics["formation_score"] = formation_score(metrics, prefix="")
     if len(tasks) > 1:
         metrics.update({f"sr/{t.name}": m["sr"] for t, m in zip(tasks, per_task, strict=True)})
     return metrics

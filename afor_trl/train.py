@@ -70,6 +70,7 @@ from afor_trl.ppo import (
 )
 from afor_trl.reports import write_rows
 from afor_trl.run_log import RunLog
+from afor_trl.selection import selection_score
 from afor_trl.tasks import (
     Task,
     add_collectors,
@@ -134,7 +135,7 @@ class RunState:
     iteration: int = 0
     frames: int = 0
     # The best evaluation's eval_score so far (a resumed run's: the best of its history).
-    best_score: tuple[float, float, float] | None = None
+    best_score: tuple[float, float, float] | None = None  # selection_score
     curriculum: Curriculum | None = None
 
 
@@ -211,7 +212,9 @@ def _train(
     run_log = open_run_log(run_dir, config, config_dict, tasks, checkpoint)
     if run_log.history:  # a resumed run's clock goes on from its last row
         started -= run_log.history[-1].get("time/elapsed_s", 0.0)
-    run.best_score = max((eval_score(r) for r in run_log.history if "eval/sr" in r), default=None)
+    run.best_score = max(
+        (eval_score(r, config.train) for r in run_log.history if "eval/sr" in r), default=None
+    )
     run.curriculum = make_curriculum(config, tasks, checkpoint)
     checkpoint_path, best_path = run_dir / CHECKPOINT_NAME, run_dir / BEST_CHECKPOINT_NAME
 
@@ -426,24 +429,30 @@ def evaluate_and_select(
         return False
     metrics = validate_policy(tasks, actor, config.env.max_steps)
     row.update({f"eval/{name}": value for name, value in metrics.items()})
-    score = eval_score(row)
+    score = eval_score(row, tc)
     is_best = run.best_score is None or score > run.best_score
     run.best_score = score if is_best else run.best_score
     log.info(
-        "iteration %d, %d frames: eval SR %.3f, team success %.3f, formation error %.3f m",
+        "iteration %d, %d frames: eval SR %.3f, team success %.3f, CFI(0.5/0.1) %.3f/%.3f, "
+        "shape %.3f, acceleration %.2f m/s², reversals %.2f /s%s",
         run.iteration,
         run.frames,
         metrics["sr"],
         metrics["team_success"],
-        metrics["formation_error"],
+        metrics["cfi/0.5"],
+        metrics["cfi/0.1"],
+        metrics["shape"],
+        metrics["osc_accel"],
+        metrics["osc_reversals"],
+        " (best so far)" if is_best else "",
     )
     return is_best
 
 
-def eval_score(row: dict[str, float]) -> tuple[float, float, float]:
-    """How a metrics row's evaluation ranks (higher is better): SR, then team success, then
-    the formation error (lower is better)."""
-    return (row["eval/sr"], row["eval/team_success"], -row["eval/formation_error"])
+def eval_score(row: dict[str, float], tc: TrainConfig) -> tuple[float, float, float]:
+    """How a metrics row's evaluation ranks (higher is better), by ``tc.selection``
+    (:func:`afor_trl.selection.selection_score`)."""
+    return selection_score(row, tc.selection, tc.select_min_sr)
 
 
 def show_progress(progress: tqdm, history: list[dict[str, float]], frames: int) -> None:

@@ -9,15 +9,23 @@ narrower than the formation (the paper's L&F: SR 60–80 %).
 ``Greedy`` is no baseline of the paper but a reference for the braking layer
 (``safety="brake"``): every robot heads for its own waypoint at full speed, with no formation
 and no regard for its teammates, so what it scores is what the layer alone does.
+
+``Reference`` is the ceiling learned formation policies are measured against: it knows the
+corridor. A virtual centroid runs along the centreline, and each robot holds its template slot
+scaled to the usable width CFI targets (docs/definitions.md §6), uniformly down to the spacing
+the robots need, then across only, with rows turned into echelons where robots would come too
+close. It is meant to be executed with the braking layer.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from envs.rewards import wall_margin
 from envs.scenario import CorridorFormationSim
 
 
@@ -105,3 +113,281 @@ class Greedy:
             max=sim.cfg.v_max
         )
         return _unit(sim.target() - sim.pos) * speed
+
+
+_PROBE = 0.05  # m of the centroid's travel over which Reference measures how fast slots move
+
+
+def _spacing_step(across: Tensor, spacing: float, onset: float = 0.8) -> Tensor:
+    """The along-travel distance that keeps two robots ``across`` apart across travel at least
+    ``spacing`` apart: ``√(spacing² − across²)`` where ``across <= onset·spacing``, continued
+    beyond by its tangent to zero (at ``spacing / onset``), so that it sets in smoothly (its
+    slope is bounded) and never falls short."""
+    exact = (spacing**2 - across.clamp(max=onset * spacing) ** 2).sqrt()
+    tangent = (spacing**2 - onset * spacing * across) / (spacing * math.sqrt(1 - onset**2))
+    return torch.where(across <= onset * spacing, exact, tangent.clamp_min(0))
+
+
+@dataclass
+class Reference:
+    """The scripted ceiling of formation keeping (docs/definitions.md §6): the team's centroid
+    follows the corridor's centreline and each robot holds its template slot scaled to the
+    usable width, to be executed with the braking layer (``safety="brake"``).
+
+    A virtual centroid moves by arc length ``σ`` along the path start centre → centreline →
+    goal centre, at ``cruise · v_max``, accelerating and braking at ``accel``, slower while a
+    robot lags its slot, and stops at the goal centre. Its slots (:meth:`team_slots`) target
+    CFI's width ``T = min(W*, w − 2·wall_margin(r))``, ``w`` the usable width
+    (:meth:`usable_width`): the narrowest free width over the team's extent along the
+    corridor, where a width ahead of the team counts ``narrow_slope`` metres wider per metre
+    it lies ahead and one behind ``widen_slope`` per metre behind, so that the team narrows
+    before it enters a narrow part and widens gradually after it. Near the goal each target
+    blends into the robot's own goal. Each slot keeps within the usable width where it is
+    (the front of an echelon may run ahead of the extent the team's width was planned on),
+    and the team's back never lies behind the room the world leaves behind the start. A
+    robot's command is its target's velocity plus ``gain`` times its distance to the target,
+    clipped to ``v_max``.
+
+    It keeps the state of the virtual centroid between calls, reset in every sub-env whose
+    step counter is 0 (a fresh episode); with a new sim it starts over.
+
+    Args:
+        cruise: the centroid's cruise speed, a fraction of ``v_max`` in (0, 1].
+        slot_speed: the fastest a target may move (a fraction of ``v_max`` in (0, 1]): the
+            centroid slows where the slots change fast (the team narrows, a row turns).
+        accel: the centroid's acceleration and braking (m/s²).
+        gain: position gain (1/s) towards the target.
+        clearance: centre spacing (m) the robots keep beyond ``2·radius``.
+        narrow_slope: metres of width per metre ahead of the team by which a narrower part
+            counts less (the narrowing's rate of the team width per metre of travel).
+        widen_slope: the same behind the team (the widening's rate after a narrow part).
+        lag_tolerance: a robot's distance to its target (m) before the centroid slows down.
+        lag_range: extra lag (m) over which the centroid slows to ``min_speed``.
+        min_speed: the centroid's slowest fraction of its speed while robots lag.
+        blend: distance (m) before the goal centre over which the targets blend into the goals.
+        passes: rounds of (team extent → usable width → slots), each on the last's extent.
+    """
+
+    cruise: float = 0.5
+    slot_speed: float = 0.7
+    accel: float = 0.5
+    gain: float = 2.0
+    clearance: float = 0.05
+    narrow_slope: float = 1.0
+    widen_slope: float = 1.0
+    lag_tolerance: float = 0.1
+    lag_range: float = 0.3
+    min_speed: float = 0.1
+    blend: float = 0.3
+    passes: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("cruise", "slot_speed", "min_speed"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+        for name in ("accel", "gain", "narrow_slope", "widen_slope", "lag_range", "blend"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("clearance", "lag_tolerance"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not (isinstance(self.passes, int) and self.passes >= 1):
+            raise ValueError(f"passes must be an integer >= 1, got {self.passes!r}")
+        self._sim: CorridorFormationSim | None = None
+        self._sigma = self._speed = self._target = torch.zeros(0)
+
+    # ---------------------------------------------------------------------------------------
+    # the path and its widths
+
+    @staticmethod
+    def path(sim: CorridorFormationSim) -> tuple[Tensor, Tensor, Tensor]:
+        """The centroid's path: ``(vertices [B, K+2, 2], arc_length [B, K+2], tangents
+        [B, K+2, 2])``: the start centre, the centreline's vertices, the goal centre, each
+        with its arc length from the start and its travel direction (the corridor's at its
+        ends: the start and goal centres lie on the entry's and exit's axes)."""
+        points, tangents = sim.corridor.waypoints()
+        vertices = torch.cat([sim.start_centre[:, None], points, sim.goal_centre[:, None]], 1)
+        tangents = torch.cat([tangents[:, :1], tangents, tangents[:, -1:]], 1)
+        seg = (vertices[:, 1:] - vertices[:, :-1]).norm(dim=-1)
+        arc = torch.cat([seg.new_zeros(seg.shape[0], 1), seg.cumsum(-1)], -1)
+        return vertices, arc, tangents
+
+    @staticmethod
+    def _locate(arc: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor]:
+        """``(segment [B, M], fraction [B, M])`` of arc lengths ``sigma`` ``[B, M]`` on the
+        path's segments; before the start and past the goal the fraction runs beyond [0, 1]
+        on the first and last segment (both straight, of positive length)."""
+        k = torch.searchsorted(arc[:, 1:-1].contiguous(), sigma.contiguous(), right=True)
+        lo, hi = arc.gather(1, k), arc.gather(1, k + 1)
+        return k, (sigma - lo) / (hi - lo).clamp_min(1e-9)
+
+    def point_at(self, path: tuple[Tensor, Tensor, Tensor], sigma: Tensor) -> tuple[Tensor, Tensor]:
+        """The path's point ``[B, M, 2]`` and unit travel direction ``[B, M, 2]`` at arc
+        lengths ``sigma`` ``[B, M]`` (straight on beyond both ends; the direction linear
+        between the vertices' directions, so that it turns smoothly at bends)."""
+        vertices, arc, tangents = path
+        k, frac = self._locate(arc, sigma)
+        idx = torch.stack([k, k + 1], -1).flatten(1)[..., None].expand(-1, -1, 2)
+        v0, v1 = vertices.gather(1, idx).unflatten(1, (-1, 2)).unbind(2)
+        t0, t1 = tangents.gather(1, idx).unflatten(1, (-1, 2)).unbind(2)
+        point = v0 + frac[..., None] * (v1 - v0)
+        return point, _unit(t0 + frac.clamp(0, 1)[..., None] * (t1 - t0))
+
+    def room_behind(self, sim: CorridorFormationSim, path: tuple[Tensor, Tensor, Tensor]) -> Tensor:
+        """``[B]`` how far (m) behind the start centre a robot's centre may lie: to the world
+        box along the entry's axis, less a radius and ``clearance``."""
+        start, back = path[0][:, 0], -path[2][:, 0]
+        lo, hi = sim.corridor.world[:, [0, 2]], sim.corridor.world[:, [1, 3]]
+        safe = torch.where(back.abs() > 1e-9, back, torch.full_like(back, 1e-9))
+        reach = torch.where(safe > 0, (hi - start) / safe, (lo - start) / safe)
+        reach = torch.where(back.abs() > 1e-9, reach, torch.full_like(reach, torch.inf))
+        return (reach.amin(-1) - sim.cfg.radius - self.clearance).clamp_min(0)
+
+    def usable_width(
+        self, sim: CorridorFormationSim, arc: Tensor, rear: Tensor, front: Tensor
+    ) -> Tensor:
+        """``[B, M]`` the free width planned with over path arc lengths ``[rear, front]``
+        (``[B, M]`` each, path arc lengths of :meth:`path`): the narrowest width over the span
+        (the world's width outside the corridor), each corridor vertex ahead of it counting
+        ``narrow_slope`` per metre wider, each behind it ``widen_slope`` per metre."""
+        widths, K = sim.corridor.widths, sim.corridor.widths.shape[1]
+        vertex = arc[:, 1 : K + 1]  # [B, K] the corridor's vertices
+        ahead = (vertex[:, None] - front[..., None]).clamp_min(0) * self.narrow_slope
+        behind = (rear[..., None] - vertex[:, None]).clamp_min(0) * self.widen_slope
+        w = (widths[:, None] + ahead + behind).amin(-1)  # [B, M]
+        ends = torch.cat([rear, front], -1)  # the span's ends, between vertices: [B, 2M]
+        k, frac = self._locate(arc, ends)
+        inside = (ends >= vertex[:, :1]) & (ends <= vertex[:, -1:])
+        c = (k - 1).clamp(0, K - 2)  # the corridor segment of path segment k
+        w0, w1 = widths.gather(1, c), widths.gather(1, c + 1)
+        at_ends = w0 + frac.clamp(0, 1) * (w1 - w0)
+        world = (sim.corridor.world[:, 1] - sim.corridor.world[:, 0])[:, None]
+        at_ends = torch.where(inside, at_ends, world).unflatten(1, (2, -1)).amin(1)
+        return torch.minimum(w, at_ends)
+
+    # ---------------------------------------------------------------------------------------
+    # the slots
+
+    def team_slots(
+        self,
+        sim: CorridorFormationSim,
+        width: Tensor,
+        usable: Tensor,
+        room: Tensor | None = None,
+    ) -> Tensor:
+        """The slots ``[B, n, 2]`` in the team frame (x across travel, to the right; y along)
+        of a team ``width`` ``[B]`` wide (centre to centre) in a usable width ``usable`` ``[B]``
+        (``w − 2·wall_margin``, at least ``width``).
+
+        ``s = clamp(width/W*, s_min, 1)`` scales the template uniformly, ``s_min`` the scale
+        at which its closest pair is ``d = 2·radius + clearance`` apart (at most its own
+        spacing); below ``s_min`` only the across axis shrinks further, to ``width/W*``. Where
+        robots of one row (equal template y) would then come closer than ``d``, the row turns
+        into an echelon (each robot, left to right, ahead of its left neighbour by what
+        restores ``d``), and the along axis stretches until every pair of different rows is
+        ``d`` apart too. Centred on the centroid, shifted across only where the team's extent
+        would leave ``usable``, and forward only where its back would lie more than ``room``
+        ``[B]`` (m) behind the centroid."""
+        off = sim.offsets
+        x, y = off[:, 0], off[:, 1]
+        w_star = float(x.max() - x.min())
+        pair = torch.cdist(off, off)
+        eye = torch.eye(sim.n, dtype=torch.bool, device=off.device)
+        d0 = float(pair.masked_fill(eye, float("inf")).min())
+        d = min(2 * sim.cfg.radius + self.clearance, d0)
+        ratio = (width / w_star).clamp(0, 1) if w_star > 1e-9 else torch.ones_like(width)
+        sx, s = ratio, ratio.clamp(min=d / d0)  # [B]
+        dx = (x[:, None] - x[None, :]).abs()  # [n, n]
+        dy = y[:, None] - y[None, :]  # i ahead of j where > 0
+        row = dy.abs() < 1e-3  # same row (self included)
+        # In-row echelon: each robot's left neighbour in its row, and the along step it needs.
+        left_gap = torch.where(row & (x[None, :] < x[:, None]), dx, torch.inf).amin(1)  # [n]
+        has_left = torch.isfinite(left_gap)
+        step = _spacing_step(sx[:, None] * left_gap.where(has_left, 0), d) * has_left  # [B, n]
+        upto = (row & (x[None, :] <= x[:, None])).float()  # [i, j]: j at or left of i
+        h = step @ upto.t()
+        h = h - h @ (row.float() / row.float().sum(1, keepdim=True)).t()  # centred per row
+        # Along stretch: pairs of different rows (i ahead of j) at least d apart.
+        need = _spacing_step(sx[:, None, None] * dx, d)  # [B, n, n]
+        ahead = dy > 1e-3
+        lift = (need - (h[:, :, None] - h[:, None, :])) / dy.where(ahead, 1.0)
+        sy = torch.maximum(s, lift.masked_fill(~ahead, 0.0).flatten(1).amax(-1))
+        across = sx[:, None] * x
+        lo, hi = across.amin(-1), across.amax(-1)
+        shift = torch.zeros_like(lo).clamp(min=-0.5 * usable - lo, max=0.5 * usable - hi)
+        along = sy[:, None] * y + h
+        if room is not None:  # the team's back within the world behind the start
+            along = along + (-room[:, None] - along.amin(-1, keepdim=True)).clamp_min(0)
+        return torch.stack([across + shift[:, None], along], -1)
+
+    def slots(
+        self, sim: CorridorFormationSim, sigma: Tensor, path: tuple[Tensor, Tensor, Tensor]
+    ) -> tuple[Tensor, Tensor]:
+        """``(slots [B, n, 2], width [B])``: the world slots of a centroid at path arc length
+        ``sigma`` ``[B]`` and the team width they target, ``T = min(W*, w − 2·wall_margin(r))``
+        for the usable width ``w`` over the team's extent (:meth:`usable_width`): the
+        template's in the first of ``passes``, the last pass's slots' after it. Each slot then
+        keeps within its own usable width (a robot ahead of the team's extent, e.g. the front
+        of an echelon, within the width where it is)."""
+        margin = 2 * wall_margin(sim.cfg.radius)
+        w_star = float(sim.offsets[:, 0].max() - sim.offsets[:, 0].min())
+        along = sim.offsets[:, 1].expand(sim.num_envs, -1)
+        arc = path[1]
+        room = self.room_behind(sim, path) + sigma
+        for _ in range(self.passes):
+            rear = sigma[:, None] + along.amin(-1, keepdim=True)
+            front = sigma[:, None] + along.amax(-1, keepdim=True)
+            usable = (self.usable_width(sim, arc, rear, front)[:, 0] - margin).clamp_min(0)
+            width = usable.clamp(max=w_star)
+            local = self.team_slots(sim, width, usable, room)
+            along = local[..., 1]
+        own = sigma[:, None] + along
+        half = 0.5 * (self.usable_width(sim, arc, own, own) - margin).clamp_min(0)  # [B, n]
+        across = torch.maximum(torch.minimum(local[..., 0], half), -half)
+        point, tangent = self.point_at(path, own)
+        right = torch.stack([tangent[..., 1], -tangent[..., 0]], -1)
+        return point + across[..., None] * right, width
+
+    def targets(
+        self, sim: CorridorFormationSim, sigma: Tensor, path: tuple[Tensor, Tensor, Tensor]
+    ) -> Tensor:
+        """``[B, n, 2]`` each robot's target for a centroid at ``sigma`` ``[B]``: its slot,
+        blended linearly into its goal over the last ``blend`` metres of the path."""
+        slot, _ = self.slots(sim, sigma, path)
+        beta = (1 - (path[1][:, -1] - sigma) / self.blend).clamp(0, 1)[:, None, None]
+        return slot + beta * (sim.goal - slot)
+
+    # ---------------------------------------------------------------------------------------
+
+    def __call__(self, sim: CorridorFormationSim) -> Tensor:
+        cfg = sim.cfg
+        if self._sim is not sim or self._sigma.shape != (sim.num_envs,):
+            self._sim = sim
+            self._sigma = torch.zeros(sim.num_envs, device=sim.device)
+            self._speed = torch.zeros_like(self._sigma)
+            self._target = torch.zeros_like(sim.pos)
+        fresh = sim.steps == 0
+        sigma = self._sigma.masked_fill(fresh, 0.0)
+        speed = self._speed.masked_fill(fresh, 0.0)
+        path = self.path(sim)
+        end = path[1][:, -1]
+        now = self._target  # the last call's targets, where the episode goes on
+        if bool(fresh.any()):
+            now = torch.where(fresh[:, None, None], self.targets(sim, sigma, path), now)
+        lag = (now - sim.pos).norm(dim=-1).amax(-1)
+        slow = (1 - (lag - self.lag_tolerance) / self.lag_range).clamp(self.min_speed, 1.0)
+        # How fast the fastest target moves per metre of the centroid's travel.
+        rate = (self.targets(sim, sigma + _PROBE, path) - now).norm(dim=-1).amax(-1) / _PROBE
+        speed = torch.stack(
+            [
+                self.cruise * cfg.v_max * slow,
+                self.slot_speed * cfg.v_max / rate.clamp_min(1e-6),
+                speed + self.accel * cfg.dt,
+                (2 * self.accel * (end - sigma).clamp_min(0)).sqrt(),
+            ]
+        ).amin(0)
+        sigma = torch.minimum(sigma + speed * cfg.dt, end)
+        nxt = self.targets(sim, sigma, path)
+        self._sigma, self._speed, self._target = sigma, speed, nxt
+        action = (nxt - now) / cfg.dt + self.gain * (nxt - sim.pos)
+        return _clip(action, cfg.v_max)

@@ -35,6 +35,34 @@ CURVED_WIDTHS = (1.8, 1.0, 1.6, 0.9, 1.4)
 CURVED_BEND = 0.45
 
 RANDOM_LEAD = 0.25  # straight lead-in and lead-out of a random corridor (m)
+MAX_TURNS = 8  # the most turns and rooms a random corridor may have
+MAX_ROOMS = 3
+MAX_TURN_ANGLE = 120.0  # degrees: legs within 60 degrees of +y, so corridors run along +y
+# A corner's radius is at least the widest width near it over this: 10 % inside the cap of
+# _cap_to_curvature (1.8 × the radius), so that an arc keeps the width as drawn.
+CORNER_RATIO = 1.8 * 0.9
+
+# zigzag: four legs (m, along each) heading alternately off +y (degrees); the free width
+# (m) at leg coordinates (m), linear in between, a repeated point a step.
+ZIGZAG_LEGS = (0.35, 0.75, 1.3, 0.3)
+ZIGZAG_HEADINGS = (30.0, -33.0, 34.0, -31.0)  # corners of 63, 67 and 65 degrees
+ZIGZAG_WIDTHS = (
+    (0.0, 1.1),
+    (0.37, 1.1),
+    (0.37, 0.95),  # right after the first corner (0.35)
+    (0.8, 0.95),
+    (0.95, 1.1),
+    (1.2, 1.1),
+    (1.2, 0.9),  # a door,
+    (1.45, 0.9),
+    (1.45, 2.2),  # a room,
+    (2.05, 2.2),
+    (2.05, 1.0),  # a door
+    (2.25, 1.0),
+    (2.25, 1.1),
+    (2.7, 1.1),
+)
+ZIGZAG_VERTICES = 81
 
 
 @dataclass
@@ -56,6 +84,32 @@ class RandomCorridorConfig:
     below the team's nominal width + ``open_margin`` towards that width by ``1 − difficulty``,
     so that at difficulty 0 every team fits without squeezing (a line of 9 is 4.26 m wide, the
     open parts start at 1.2 m); at difficulty 1 both draw the same corridors.
+
+    Three further shapes are off by default (``turns`` and ``rooms`` of ``[0, 0]``: the draws
+    above, bit for bit; their own random numbers are drawn after those, only when on):
+
+    - ``turns``: a winding corridor. A corridor drawn with ``m >= 1`` turns (``m`` uniform in
+      ``turns``) replaces the sine bend by ``m + 1`` straight legs that head alternately to
+      either side of +y, each by half an angle drawn in ``turn_angle`` (degrees), so that
+      each of the ``m`` turns between two legs turns by an angle in ``turn_angle`` and the
+      direction of the turns alternates (left, right, left...); the first and last leg bend
+      back onto the lead-in and lead-out, by half such an angle. The legs' lengths are the
+      corridor's ``length`` split at random (each at least a third of the longest); every turn
+      is a circular arc, inserted between two legs (the arcs lengthen the corridor; the
+      narrow parts and rooms are placed along the legs, and an arc keeps the width of its
+      corner). Its radius is drawn in ``turn_radius`` (m), and is never below the widest free
+      width within two vertex spacings of the corner / 1.62 (10 % inside the cap above, so
+      that the width is kept as drawn: the cap never bites at a turn) nor below one vertex
+      spacing (no vertex turns by more than a radian).
+    - ``sharp_fraction``: the share of the turns that are sharp corners: the arc of the
+      smallest such radius, whatever ``turn_radius`` says (the inner wall nearly a point).
+    - ``rooms``: wide parts between narrow parts. Each of ``rooms`` (uniform count) rooms is
+      ``room_length`` long (m) at a width drawn in ``room_width`` (never below the open width
+      around it), with a narrow part on either side (a door: drawn like a narrow part,
+      ``narrow_length`` long at a ``narrow_width``, step or ramps): narrow, wide room,
+      narrow, placed at random where the three fit inside the corridor (centred where they do
+      not). Doors follow ``difficulty``; rooms do not. Other narrow parts may cut a room.
+      ``room_width`` must start above the top of ``narrow_width``.
     """
 
     length: tuple[float, float] = (2.5, 5.0)
@@ -70,6 +124,13 @@ class RandomCorridorConfig:
     vertices: int = 25
     difficulty: float = 1.0
     open_curriculum: bool = False
+    turns: tuple[int, int] = (0, 0)
+    turn_angle: tuple[float, float] = (20.0, 50.0)
+    turn_radius: tuple[float, float] = (0.8, 1.5)
+    sharp_fraction: float = 0.0
+    rooms: tuple[int, int] = (0, 0)
+    room_width: tuple[float, float] = (2.0, 3.0)
+    room_length: tuple[float, float] = (0.8, 1.5)
 
     def __post_init__(self) -> None:
         for name in (
@@ -79,6 +140,10 @@ class RandomCorridorConfig:
             "narrow_length",
             "open_width",
             "ramp_length",
+            "turn_angle",
+            "turn_radius",
+            "room_width",
+            "room_length",
         ):
             value = getattr(self, name)
             if not isinstance(value, list | tuple) or len(value) != 2:
@@ -91,6 +156,18 @@ class RandomCorridorConfig:
         if int(lo) != lo or int(hi) != hi:
             raise ValueError(f"narrow_parts must be integers, got {list(self.narrow_parts)}")
         self.narrow_parts = (int(lo), int(hi))
+        for name, top in (("turns", MAX_TURNS), ("rooms", MAX_ROOMS)):
+            value = getattr(self, name)
+            if not isinstance(value, list | tuple) or len(value) != 2:
+                raise ValueError(f"{name} must be a [low, high] pair, got {value!r}")
+            lo, hi = value
+            if not all(isinstance(v, int | float) and float(v).is_integer() for v in value) or not (
+                0 <= lo <= hi <= top
+            ):
+                raise ValueError(
+                    f"{name} must be integers with 0 <= low <= high <= {top}, got {list(value)}"
+                )
+            setattr(self, name, (int(lo), int(hi)))
         if self.narrow_width[1] > self.open_width[1]:
             raise ValueError(
                 f"narrow_width {list(self.narrow_width)} reaches above open_width "
@@ -100,7 +177,7 @@ class RandomCorridorConfig:
             raise ValueError(
                 f"length must start above {2 * RANDOM_LEAD + 0.5} m, got {self.length}"
             )
-        for name in ("step_fraction", "difficulty"):
+        for name in ("step_fraction", "difficulty", "sharp_fraction"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value!r}")
@@ -114,6 +191,23 @@ class RandomCorridorConfig:
             raise ValueError(f"vertices must be an integer >= 8, got {self.vertices!r}")
         if not isinstance(self.open_curriculum, bool):
             raise ValueError(f"open_curriculum must be true or false, got {self.open_curriculum!r}")
+        if self.turn_angle[1] > MAX_TURN_ANGLE:
+            raise ValueError(
+                f"turn_angle must stay at or below {MAX_TURN_ANGLE} degrees (legs within "
+                f"{MAX_TURN_ANGLE / 2:g} degrees of +y), got {list(self.turn_angle)}"
+            )
+        # Every leg's heading enters the sum of the turns twice: (m + 1) × the top angle.
+        total_turn = (self.turns[1] + 1) * math.radians(self.turn_angle[1])
+        if self.turns[1] > 0 and self.vertices - 3 < 2 * total_turn:
+            raise ValueError(
+                f"vertices={self.vertices} is too few for turns up to {self.turns[1]} of up to "
+                f"{self.turn_angle[1]} degrees: need at least {math.ceil(3 + 2 * total_turn)}"
+            )
+        if self.rooms[1] > 0 and self.room_width[0] <= self.narrow_width[1]:
+            raise ValueError(
+                f"room_width {list(self.room_width)} must start above narrow_width "
+                f"{list(self.narrow_width)}: a room is wider than the narrow parts beside it"
+            )
 
 
 @dataclass
@@ -198,34 +292,338 @@ def random_corridor(
     open_ctrl = u(params.open_width[0], open_hi, n, 2)
     if params.open_curriculum and fit is not None:
         open_ctrl = open_ctrl + (1 - params.difficulty) * (fit - open_ctrl).clamp_min(0)
-    width = open_ctrl[:, :1] + (open_ctrl[:, 1:] - open_ctrl[:, :1]) * t  # [n, K - 2]
     parts_hi = params.narrow_parts[1]
     count = torch.randint(
         params.narrow_parts[0], parts_hi + 1, (n, 1), generator=generator, device=device
     )
-    active = torch.arange(parts_hi, device=device) < count  # [n, P]
-    half = 0.5 * u(*params.narrow_length, n, parts_hi)
-    centre = u(0.1, 0.9, n, parts_hi) * span
-    narrow = u(*params.narrow_width, n, parts_hi)
-    step = torch.rand(n, parts_hi, generator=generator, device=device) < params.step_fraction
-    ramp = u(*params.ramp_length, n, parts_hi)
-    # Each part: its width within |s - c| <= half, rising linearly to the open width over ramp
-    # (at once, for a step).
-    outside = ((along[:, None, :] - centre[..., None]).abs() - half[..., None]).clamp_min(0)
-    rise = torch.where(
-        step[..., None], (outside > 0).float(), (outside / ramp[..., None]).clamp(max=1.0)
-    )  # [n, P, K - 2]
-    target = width[:, None, :] + params.difficulty * (narrow[..., None] - width[:, None, :])
-    part = target + rise * (width[:, None, :] - target)
-    part = torch.where(active[..., None], part, width[:, None, :])
-    w = torch.minimum(width, part.amin(1))
+    profile = _Profile(
+        span=span,
+        open_ctrl=open_ctrl,
+        active=torch.arange(parts_hi, device=device) < count,  # [n, P]
+        half=0.5 * u(*params.narrow_length, n, parts_hi),
+        centre=u(0.1, 0.9, n, parts_hi) * span,
+        narrow=u(*params.narrow_width, n, parts_hi),
+        step=torch.rand(n, parts_hi, generator=generator, device=device) < params.step_fraction,
+        ramp=u(*params.ramp_length, n, parts_hi),
+        difficulty=params.difficulty,
+    )
+    # The new shapes' draws, after every draw above and only when on (the defaults draw the
+    # same corridors as before they existed).
+    legs = _draw_legs(params, n, u, generator, device) if params.turns[1] > 0 else None
+    if params.rooms[1] > 0:
+        profile.add_rooms(params, n, u, generator, device)
+    w = profile(t, along)
 
     ends = torch.zeros(n, 1, device=device)
     x = torch.cat([ends, x, ends], 1)
     y = torch.cat([-0.5 * length, y, 0.5 * length], 1)
     w = torch.cat([w[:, :1], w, w[:, -1:]], 1)
     centreline = torch.stack([x, y], -1)
+    if legs is not None:
+        turns, heading, weight, sharp, wanted = legs
+        turned, w_turned = _legs_corridor(span, turns, heading, weight, sharp, wanted, K, profile)
+        has = (turns > 0)[..., None]  # [n, 1, 1]: corridors drawn with turns
+        centreline = torch.where(has, turned, centreline)
+        w = torch.where(has[..., 0], w_turned, w)
     return centreline, _cap_to_curvature(centreline, w), torch.full((n,), 1.0, device=device)
+
+
+def _draw_legs(params: RandomCorridorConfig, n: int, u, generator, device):
+    """The draws of ``params.turns``: ``(count [n, 1], heading [n, T + 1] (rad), weight
+    [n, T + 1], sharp [n, T], wanted radius [n, T + 2])`` for ``T = turns[1]``; ``heading`` is
+    each leg's signed heading off +y (alternating sides), ``weight`` its share of the length
+    (zero beyond the corridor's ``count + 1`` legs)."""
+    T = params.turns[1]
+    count = torch.randint(params.turns[0], T + 1, (n, 1), generator=generator, device=device)
+    lo, hi = (math.radians(a) / 2 for a in params.turn_angle)
+    off = u(lo, hi, n, T + 1)
+    side = torch.where(torch.rand(n, 1, generator=generator, device=device) < 0.5, 1.0, -1.0)
+    alternate = torch.tensor([(-1.0) ** k for k in range(T + 1)], device=device)
+    leg = torch.arange(T + 1, device=device) <= count  # [n, T + 1]
+    heading = torch.where(leg, side * alternate * off, torch.zeros_like(off))
+    weight = torch.where(leg, u(0.5, 1.5, n, T + 1), torch.zeros_like(off))
+    sharp = torch.rand(n, T, generator=generator, device=device) < params.sharp_fraction
+    wanted = u(*params.turn_radius, n, T + 2)
+    return count, heading, weight, sharp, wanted
+
+
+def _legs_corridor(
+    span: Tensor,
+    count: Tensor,
+    heading: Tensor,
+    weight: Tensor,
+    sharp: Tensor,
+    wanted: Tensor,
+    vertices: int,
+    profile: _Profile,
+) -> tuple[Tensor, Tensor]:
+    """Centrelines ``[n, K, 2]`` and widths ``[n, K]`` of corridors of straight legs along the
+    leg coordinate ``[0, span]`` (``span`` ``[n, 1]``), leg ``l`` heading ``heading[:, l]``
+    off +y over a share ``weight[:, l]`` of the span, joined by arcs (:func:`_arc_path`): a
+    corner of slot ``k`` of ``T + 2`` (the entry bend, ``T`` turns, the exit bend, inactive
+    beyond ``count``) turns from the leg before to the leg after; it is sharp (the smallest
+    radius, :func:`_corner_radii`) where ``sharp[:, k - 1]``, else at least ``wanted``. The
+    free width along the legs is ``profile``'s."""
+    T = sharp.shape[1]
+    zero = torch.zeros_like(span)
+    turn = torch.diff(torch.cat([zero, heading, zero], 1), dim=1)  # [n, T + 2]
+    share = (weight.cumsum(1) / weight.sum(1, keepdim=True)).clamp(max=1.0)
+    corner = torch.cat([zero, share[:, :T] * span, span], 1)  # [n, T + 2]
+    slot = torch.arange(T + 2, device=span.device)
+    is_turn = (slot >= 1) & (slot <= count)
+    sharp = torch.cat([torch.zeros_like(sharp[:, :1]), sharp, torch.zeros_like(sharp[:, :1])], 1)
+    wanted = torch.where(is_turn & sharp, torch.zeros_like(wanted), wanted)
+    radius = _corner_radii(span, corner, turn, wanted, profile.widest, profile.peak(), vertices)
+    xy, sigma = _arc_path(span, corner, turn, radius, vertices)
+    widths = profile(sigma / span, sigma)
+    return _with_leads(xy, widths)
+
+
+def _corner_radii(
+    span: Tensor,
+    corner: Tensor,
+    turn: Tensor,
+    wanted: Tensor,
+    widest: Callable[[Tensor, Tensor], Tensor],
+    peak: Tensor,
+    vertices: int,
+) -> Tensor:
+    """Radii ``[n, C]`` of the arcs of :func:`_arc_path` at leg coordinates ``corner``
+    ``[n, C]`` turning by ``turn`` (rad): ``wanted`` (0 for a sharp corner) but at least the
+    widest free width within two vertex spacings of the corner (``widest(lo, hi)``, ``[n, C]``)
+    over :data:`CORNER_RATIO`, so that :func:`_cap_to_curvature` keeps every width there, and
+    at least one vertex spacing (no vertex turns by more than a radian). ``peak`` ``[n, 1]`` is
+    the widest width anywhere, which bounds every radius and so the vertex spacing."""
+    gaps = vertices - 3  # the spacing of the K - 2 inner vertices is the length / gaps
+    total_turn = turn.abs().sum(1, keepdim=True)
+    # Radii up to `top` make corridors of at most span + top · total_turn, i.e. vertex spacings
+    # of at most `spacing`; `top` is at least that spacing, so the floor below keeps within it.
+    top = torch.maximum(
+        torch.maximum(wanted.amax(1, keepdim=True), peak / CORNER_RATIO),
+        span / (gaps - total_turn),
+    )
+    spacing = (span + top * total_turn) / gaps
+    reach = 2.5 * spacing  # vertices whose cap an arc's vertices touch: within 2 spacings
+    local = widest((corner - reach).clamp_min(0.0), torch.minimum(corner + reach, span))
+    return torch.maximum(torch.maximum(wanted, local / CORNER_RATIO), spacing)
+
+
+def _arc_path(
+    span: Tensor, corner: Tensor, turn: Tensor, radius: Tensor, vertices: int
+) -> tuple[Tensor, Tensor]:
+    """A centreline of straight legs along a leg coordinate ``[0, span]`` (``span``
+    ``[n, 1]``), starting along +y at the origin, with an arc of ``radius`` turning by
+    ``turn`` (rad, positive towards +x) inserted at each leg coordinate ``corner`` ``[n, C]``
+    (non-decreasing; a zero turn inserts nothing). Returns its ``vertices - 2`` points,
+    uniform in arc length, ``[n, K - 2, 2]``, and their leg coordinates ``[n, K - 2]`` (held
+    along an arc)."""
+    arc = radius * turn.abs()  # [n, C]
+    start = corner + arc.cumsum(1) - arc  # arc length where each arc starts
+    total = span + arc.sum(1, keepdim=True)
+    s = total * torch.linspace(0.0, 1.0, vertices - 2, device=span.device)  # [n, M]
+
+    def at(q: Tensor) -> tuple[Tensor, Tensor]:
+        """Heading and leg coordinate at arc lengths ``q`` ``[n, Q]``."""
+        ahead = q[:, None, :] - start[..., None]  # [n, C, Q]
+        done = (ahead / arc[..., None].clamp_min(1e-9)).clamp(0.0, 1.0)
+        done = torch.where(arc[..., None] > 0, done, (ahead >= 0).to(q.dtype))
+        return (turn[..., None] * done).sum(1), q - (arc[..., None] * done).sum(1)
+
+    # Pieces between consecutive breaks (leg, arc, leg, ...): the heading is linear on each.
+    breaks = torch.cat(
+        [torch.zeros_like(span), torch.stack([start, start + arc], -1).flatten(1), total], 1
+    )
+    psi_b, _ = at(breaks)
+    chord = _chord(breaks[:, 1:] - breaks[:, :-1], psi_b[:, :-1], psi_b[:, 1:])
+    base = torch.cat([torch.zeros_like(chord[:, :1]), chord.cumsum(1)], 1)  # [n, 2C + 2, 2]
+    piece = (torch.searchsorted(breaks.contiguous(), s.contiguous(), right=True) - 1).clamp(
+        0, breaks.shape[1] - 2
+    )
+    psi, sigma = at(s)
+    b = breaks.gather(1, piece)
+    tail = _chord(s - b, psi_b.gather(1, piece), psi)
+    xy = base.gather(1, piece[..., None].expand(-1, -1, 2)) + tail
+    return xy, sigma
+
+
+def _chord(length: Tensor, psi0: Tensor, psi1: Tensor) -> Tensor:
+    """The displacement ``[..., 2]`` along a path of ``length`` whose heading (off +y,
+    positive towards +x) runs linearly from ``psi0`` to ``psi1``: exact for arcs and legs."""
+    mean = 0.5 * (psi0 + psi1)
+    scale = length * torch.sinc((psi1 - psi0) / (2 * math.pi))  # sin(h) / h, h = half the turn
+    return torch.stack([scale * torch.sin(mean), scale * torch.cos(mean)], -1)
+
+
+def _with_leads(xy: Tensor, widths: Tensor) -> tuple[Tensor, Tensor]:
+    """A centreline ``[n, K, 2]`` and widths ``[n, K]`` from points ``xy`` ``[n, K - 2, 2]``
+    that start and end along +y: straight lead-in and lead-out of ``RANDOM_LEAD`` added, the
+    whole centred on the origin in x (its lateral extent) and y (entry to exit)."""
+    lead = torch.tensor([0.0, RANDOM_LEAD], device=xy.device)
+    c = torch.cat([xy[:, :1] - lead, xy, xy[:, -1:] + lead], 1)
+    x, y = c[..., 0], c[..., 1]
+    middle = torch.stack([0.5 * (x.amax(1) + x.amin(1)), 0.5 * (y[:, 0] + y[:, -1])], -1)
+    return c - middle[:, None], torch.cat([widths[:, :1], widths, widths[:, -1:]], 1)
+
+
+@dataclass
+class _Profile:
+    """The free width along a random corridor's leg coordinate ``[0, span]``: the open
+    profile (linear between ``open_ctrl`` ``[n, 2]``), raised to each room's width over the
+    room, cut by the narrow parts ``[n, P]`` (``active``, ``half`` length, ``centre``, width
+    ``narrow``, ``step`` or ``ramp``), doors included, deepened by ``difficulty``."""
+
+    span: Tensor
+    open_ctrl: Tensor
+    active: Tensor
+    half: Tensor
+    centre: Tensor
+    narrow: Tensor
+    step: Tensor
+    ramp: Tensor
+    difficulty: float
+    room_active: Tensor | None = None  # [n, R]
+    room_centre: Tensor | None = None
+    room_half: Tensor | None = None
+    room_width: Tensor | None = None
+
+    def add_rooms(self, params: RandomCorridorConfig, n: int, u, generator, device) -> None:
+        """Draws ``params.rooms``: rooms and a door on either side of each (two narrow parts
+        appended to the parts)."""
+        R = params.rooms[1]
+        count = torch.randint(params.rooms[0], R + 1, (n, 1), generator=generator, device=device)
+        self.room_active = torch.arange(R, device=device) < count
+        place = torch.rand(n, R, generator=generator, device=device)
+        self.room_half = 0.5 * u(*params.room_length, n, R)
+        self.room_width = u(*params.room_width, n, R)
+        half = 0.5 * u(*params.narrow_length, n, R, 2)
+        # Room and doors inside the corridor where they fit (centred where they do not).
+        before = self.room_half + 2 * half[..., 0]
+        after = self.room_half + 2 * half[..., 1]
+        free = self.span - before - after
+        self.room_centre = before + torch.where(free > 0, place * free, 0.5 * free)
+        side = torch.tensor([-1.0, 1.0], device=device)
+        centre = self.room_centre[..., None] + side * (self.room_half[..., None] + half)
+        narrow = u(*params.narrow_width, n, R, 2)
+        step = torch.rand(n, R, 2, generator=generator, device=device) < params.step_fraction
+        ramp = u(*params.ramp_length, n, R, 2)
+        active = self.room_active[..., None].expand(n, R, 2)
+        for name, door in (
+            ("active", active),
+            ("half", half),
+            ("centre", centre),
+            ("narrow", narrow),
+            ("step", step),
+            ("ramp", ramp),
+        ):
+            setattr(self, name, torch.cat([getattr(self, name), door.flatten(1)], 1))
+
+    def layers(self, t: Tensor, along: Tensor) -> tuple[Tensor, Tensor]:
+        """At leg coordinates ``along`` ``[n, M]`` (``t = along / span``, or ``[M]``): the open
+        width with the rooms ``[n, M]`` and each narrow part's width ``[n, P, M]`` (the open
+        width where it does not reach); the free width is the least of them."""
+        width = self.open_ctrl[:, :1] + (self.open_ctrl[:, 1:] - self.open_ctrl[:, :1]) * t
+        if self.room_active is not None:
+            inside = (along[:, None, :] - self.room_centre[..., None]).abs() <= self.room_half[
+                ..., None
+            ]
+            inside &= self.room_active[..., None]
+            level = torch.where(inside, self.room_width[..., None], -math.inf).amax(1)
+            width = torch.maximum(width, level)
+        # Each part: its width within |s - c| <= half, rising linearly to the open width over
+        # ramp (at once, for a step).
+        outside = (
+            (along[:, None, :] - self.centre[..., None]).abs() - self.half[..., None]
+        ).clamp_min(0)
+        rise = torch.where(
+            self.step[..., None],
+            (outside > 0).float(),
+            (outside / self.ramp[..., None]).clamp(max=1.0),
+        )  # [n, P, M]
+        target = width[:, None, :] + self.difficulty * (self.narrow[..., None] - width[:, None, :])
+        part = target + rise * (width[:, None, :] - target)
+        part = torch.where(self.active[..., None], part, width[:, None, :])
+        return width, part
+
+    def __call__(self, t: Tensor, along: Tensor) -> Tensor:
+        """The free width ``[n, M]`` at leg coordinates ``along`` ``[n, M]``."""
+        width, part = self.layers(t, along)
+        return torch.minimum(width, part.amin(1))
+
+    def peak(self) -> Tensor:
+        """``[n, 1]``: no free width anywhere exceeds it."""
+        top = self.open_ctrl.amax(1, keepdim=True)
+        if self.room_active is not None:
+            top = torch.maximum(top, self.room_width.amax(1, keepdim=True))
+        return top
+
+    def widest(self, lo: Tensor, hi: Tensor) -> Tensor:
+        """``[n, C]``: at least the free width anywhere in ``[lo, hi]`` (``[n, C]`` each): the
+        least over the layers of each layer's maximum there, exact for one layer (each layer
+        is linear between the breaks, tried with their neighbours on both sides)."""
+        # Steps and room walls: either side of the jump. A ramp's layer is the open width
+        # times a linear term, so quadratic: its quarters and its end too.
+        jumps = [self.centre - self.half, self.centre + self.half]
+        if self.room_active is not None:
+            jumps += [self.room_centre - self.room_half, self.room_centre + self.room_half]
+        jumps = torch.cat(jumps, 1)
+        ramps = [
+            self.centre + side * (self.half + k / 4 * self.ramp)
+            for side in (-1.0, 1.0)
+            for k in range(1, 5)
+        ]
+        b = torch.cat([jumps - 1e-4, jumps + 1e-4, *ramps], 1)[:, None, :]  # [n, 1, B]
+        q = torch.cat(
+            [
+                lo[..., None],
+                hi[..., None],
+                torch.maximum(torch.minimum(b, hi[..., None]), lo[..., None]),
+            ],
+            -1,
+        )
+        n, C, Q = q.shape
+        flat = q.reshape(n, C * Q)
+        width, part = self.layers(flat / self.span, flat)
+        layers = torch.cat([width[:, None], part], 1).reshape(n, -1, C, Q)
+        return layers.amax(-1).amin(1)
+
+
+def zigzag(n: int, generator: torch.Generator | None, device, formation: str | None = None, **_):
+    """A winding corridor held out of training (docs/definitions.md §2): four straight legs
+    heading alternately 30-34° to either side of +y, so three sharp corners of 63-67° (arcs of
+    the smallest radius that keeps the width) between the entry and exit bends, a narrow part
+    of 0.95 m right after the first corner and a room of 2.2 m between narrow parts of 0.9 and
+    1.0 m on the third leg; 1.1 m wide elsewhere. No corridor of ``conf/corridor/varied.yaml``
+    has three heading swings of 60° or more: its turns turn by 50° at most, and a sine bend
+    swings twice at most. Fixed: ``generator`` is not used."""
+    span = torch.tensor([[sum(ZIGZAG_LEGS)]])
+    heading = torch.tensor([[math.radians(a) for a in ZIGZAG_HEADINGS]])
+    zero = torch.zeros(1, 1)
+    turn = torch.diff(torch.cat([zero, heading, zero], 1), dim=1)
+    legs = torch.tensor([ZIGZAG_LEGS]).cumsum(1)
+    corner = torch.cat([zero, legs[:, :-1], span], 1)
+    at = torch.tensor([p for p, _ in ZIGZAG_WIDTHS])
+    width = torch.tensor([w for _, w in ZIGZAG_WIDTHS])
+
+    def widest(lo: Tensor, hi: Tensor) -> Tensor:
+        q = torch.cat([at - 1e-4, at, at + 1e-4]).expand(*lo.shape, -1)
+        q = torch.cat([lo[..., None], hi[..., None], q.clamp(lo[..., None], hi[..., None])], -1)
+        return _interpolate(q, at, width).amax(-1)
+
+    radius = _corner_radii(
+        span, corner, turn, torch.zeros_like(turn), widest, width.max().view(1, 1), ZIGZAG_VERTICES
+    )
+    xy, sigma = _arc_path(span, corner, turn, radius, ZIGZAG_VERTICES)
+    c, w = _with_leads(xy, _interpolate(sigma, at, width))
+    return _expand(c[0], w[0], 1.0, n, device)
+
+
+def _interpolate(q: Tensor, at: Tensor, values: Tensor) -> Tensor:
+    """``values`` ``[J]`` at non-decreasing ``at`` ``[J]`` (a repeated point: a step),
+    linear in between and held beyond the ends, at ``q`` (any shape)."""
+    k = torch.searchsorted(at, q.contiguous(), right=True).clamp(1, at.numel() - 1)
+    x0, x1 = at[k - 1], at[k]
+    frac = ((q - x0) / (x1 - x0).clamp_min(1e-9)).clamp(0.0, 1.0)
+    return values[k - 1] + frac * (values[k] - values[k - 1])
 
 
 def _cap_to_curvature(centreline: Tensor, widths: Tensor, factor: float = 1.8) -> Tensor:
@@ -248,6 +646,7 @@ CORRIDORS: dict[str, Callable[..., tuple[Tensor, Tensor, Tensor]]] = {
     "bridge": bridge,
     "curved": curved,
     "random": random_corridor,
+    "zigzag": zigzag,
 }
 REDRAWN_AT_RESET = {"random"}
 

@@ -454,6 +454,7 @@ class CorridorFormationSim:
         command = self._command(action)
         if self._brake is not None:
             command = self._brake(command, self._p, self._v, self._walls)
+        previous = self._v
         move = self._dynamics(
             self._p, self._drive_velocity(command), self._wall_dist, self._wall_vec, self._walls
         )
@@ -464,7 +465,7 @@ class CorridorFormationSim:
         self._waypoint, travel_dir = waypoints.advance(
             self._p, self._waypoint, self._wp, self._wd, self._wnext
         )
-        self._compute_rewards(move.pair_d2, travel_dir)
+        self._compute_rewards(move.pair_d2, travel_dir, previous)
         self.steps = self.steps + 1
         terminated, truncated = self._done()
         return self.reward, terminated, truncated
@@ -530,10 +531,28 @@ class CorridorFormationSim:
             self._cache["to_target"] = d.mul_(dot(d, d).clamp_min_(1e-12).rsqrt_())
         return self._cache["to_target"]
 
-    def _compute_rewards(self, pair_d2: Tensor, travel_dir: Tensor) -> None:
+    def _rest_lengths(self) -> Tensor:
+        """``[n, n, B]`` the spring's rest lengths: the template's distances, or with
+        ``reward.rest_lengths="width"`` the template scaled to the usable width where the team
+        is (:func:`envs.rewards.rest_lengths`)."""
+        if self.cfg.reward.rest_lengths == "template":
+            return self._d
+        corridor = self.corridor
+        if corridor.batch_size != self.num_envs:  # one corridor for every sub-env
+            if getattr(self, "_shared_corridor", (None,))[0] is not corridor:
+                zeros = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+                self._shared_corridor = (corridor, corridor.index(zeros))
+            corridor = self._shared_corridor[1]
+        w, _ = rewards.free_width(corridor, self._p.permute(2, 1, 0).unsqueeze(1))
+        usable = w[:, 0] - 2 * rewards.wall_margin(self.cfg.radius)
+        spacing = 2 * self.cfg.radius + rewards.REST_CLEARANCE
+        return rewards.rest_lengths(self.offsets, usable, spacing)
+
+    def _compute_rewards(self, pair_d2: Tensor, travel_dir: Tensor, previous: Tensor) -> None:
         """The reward terms (:mod:`envs.rewards`) and weighted reward of the step just made,
-        from the squared pair distances ``[n, n, B]`` after it and the travel direction at
-        each robot's waypoint ``[2, n, B]``; latches ``reached``."""
+        from the squared pair distances ``[n, n, B]`` after it, the travel direction at
+        each robot's waypoint and the velocities before it (both ``[2, n, B]``); latches
+        ``reached``."""
         rc = self.cfg.reward
         near = rewards.within_goal(self._p, self._g, rc.goal_radius)
         terms = {  # in REWARD_TERMS order
@@ -546,10 +565,11 @@ class CorridorFormationSim:
                 self._wall_dist,
                 travel_dir,
                 self._in_corridor(),
-                self.cfg.radius + rc.gap_target,
+                rc.gap_centre(self.cfg.radius),
             ),
-            "spring": rewards.spring(pair_d2, self._d, self._pair_w),
+            "spring": rewards.spring(pair_d2, self._rest_lengths(), self._pair_w),
             "damper": rewards.damper(self._v, self._pair_w),
+            "smooth": rewards.smooth(self._v, previous, self.cfg.a_max * self.cfg.dt),
         }
         self._reached = self._reached | near
         self._terms, self._reward = terms, rewards.weighted_sum(terms, self._weights)

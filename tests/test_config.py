@@ -232,7 +232,8 @@ def test_model_aggregation_can_be_overridden_apart_from_the_algo():
 def test_every_preset_has_a_group_option_and_back():
     # all: one policy for all; file: a formation or corridor of the user's (test_files.py)
     assert group_options("formation") == set(FORMATIONS) | {"all", "file"}
-    assert group_options("corridor") == set(CORRIDORS) | {"file"}
+    # varied: a distribution of random (wider shapes), not a preset
+    assert group_options("corridor") == set(CORRIDORS) | {"file", "varied"}
     methods = {validate(compose_config([f"algo={a}"])).algo.aggregation for a in ["afor", "dgnn"]}
     assert methods == {"afor_mean", "dgnn"} and methods <= set(AGGREGATIONS)
     for aggregation in AGGREGATIONS:  # the variants of eq. (1) are model options

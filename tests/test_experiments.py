@@ -37,14 +37,9 @@ from afor_trl.evaluation import (
 from afor_trl.experiments import experiments_config
 from afor_trl.experiments import run as experiments_run
 from afor_trl.files import FileSpecError, load_corridor_file
-from afor_trl.metrics import (
-    collect_episodes,
-    episode_metrics,
-    episode_scores,
-)
+from afor_trl.metrics import collect_episodes, episode_scores
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.reports import claims
-from envs import formation_offsets
 from envs.heuristics import LeaderFollower
 
 REPO = Path(__file__).resolve().parent.parent
@@ -62,6 +57,8 @@ ROW_KEYS = {
     "team_sr",
     "cfi",
     "cfi_ci",
+    "shape",
+    "shape_ci",
     "osc_accel",
     "osc_reversals",
     "path_efficiency",
@@ -92,14 +89,18 @@ def test_collected_episodes_agree_with_the_training_metrics():
     # The same episodes through env.rollout and the metrics used in training.
     env.set_seed(5)
     rollout = env.rollout(env.sim.cfg.max_steps, policy, break_when_any_done=False)
-    offsets = formation_offsets("wedge", 5)
-    reference = episode_metrics(rollout, torch.cdist(offsets, offsets))
-    assert scores["sr"].mean().item() == pytest.approx(reference["sr"])
-    assert scores["team_sr"].mean().item() == pytest.approx(reference["team_success"])
-    assert scores["formation_error"].mean().item() == pytest.approx(
-        reference["formation_error"], rel=0.05
-    )
-    assert episodes.steps.float().mean().item() == pytest.approx(reference["episode_steps"])
+    # Each sub-env's first episode read off the rollout by hand.
+    done = rollout.get(("next", "done")).squeeze(-1)  # [E, T]
+    in_episode = (done.cumsum(-1) - done.long()) == 0
+    last = done.long().argmax(-1)
+    info = rollout.get(("next", "agents", "info"))
+    at_goal = info.get("at_goal").squeeze(-1)[torch.arange(6), last]  # [E, n]
+    hits = info.get("robot_collision_event") | info.get("wall_collision_event")
+    collided = (hits.squeeze(-1) & in_episode.unsqueeze(-1)).any(1)
+    success = at_goal & ~collided
+    assert scores["sr"].tolist() == pytest.approx(success.float().mean(-1).tolist())
+    assert scores["team_sr"].tolist() == success.all(-1).float().tolist()
+    assert episodes.steps.tolist() == in_episode.sum(-1).tolist()
     assert set(scores) >= {"cfi/0.5", "cfi/0.03", "osc_accel", "osc_reversals", "path_efficiency"}
     for value in scores.values():
         assert value.shape == (6,)
@@ -339,26 +340,57 @@ def test_experiments_from_checkpoints_report_what_is_missing(tmp_path):
     cfg = experiments_config(
         [
             "experiment=table1",
-            f"checkpoints={folder}",
+            "recipe=default",
+            f"recipes.default.checkpoints={folder}",
             "train_seeds=[0,1]",
             "methods=[afor,bl,lf]",
             "formations=[wedge]",
-            "corridors=[narrowing]",
+            "recipes.default.corridors=[narrowing]",
             "episodes=3",
         ]
     )
     rows = experiments_run(cfg, tmp_path / "out")
     assert [(r["method"], r["train_seeds"]) for r in rows] == [("afor", [0]), ("lf", [])]
+    assert {r["recipe"] for r in rows} == {"default"}
     assert all(ROW_KEYS <= r.keys() for r in rows)
     assert json.loads((tmp_path / "out" / "table1.json").read_text()) == rows
     text = (tmp_path / "out" / "table1.md").read_text()
     assert (
-        "**Missing policies** (not evaluated): afor wedge seed 1; bl wedge seed 0; bl wedge seed 1"
-        in text
+        "**Missing policies** (not evaluated): default: afor wedge seed 1; "
+        "default: bl wedge seed 0; default: bl wedge seed 1" in text
     )
     assert "91.4/91.8/90.4/88.0" in text  # the paper's numbers beside ours
     assert "Does AFOR keep its formation better" in text  # the question, from the config
-    assert (tmp_path / "out" / "table1_trajectories_wedge.png").is_file()
+    assert (tmp_path / "out" / "table1_default_trajectories_wedge.png").is_file()
+
+
+def test_table1_scores_each_recipe_and_tags_its_rows(tmp_path):
+    cfg = experiments_config(
+        [
+            "experiment=table1",
+            "methods=[lf,greedy]",
+            "formations=[wedge]",
+            "recipes.default.corridors=[bridge]",
+            "episodes=2",
+            "plots=false",
+        ]
+    )
+    rows = experiments_run(cfg, tmp_path)
+    got = [(r["recipe"], r["method"], r["corridor"], r["safety"]) for r in rows]
+    assert got == [
+        ("paper", "lf", "narrowing", "none"),  # the paper's L&F, without the layer
+        ("paper", "greedy", "narrowing", "brake"),  # a reference point, with it
+        ("default", "lf", "bridge", "brake"),
+        ("default", "greedy", "bridge", "brake"),
+    ]
+    text = (tmp_path / "table1.md").read_text()
+    assert "## Recipe `paper`" in text and "## Recipe `default`" in text
+    one = experiments_config(["experiment=table1", "recipe=paper", "methods=[lf]"])
+    assert [name for name, _ in one.recipe_configs()] == ["paper"]
+    with pytest.raises(ConfigError, match="recipe must be one of .*got 'papr'"):
+        experiments_config(["experiment=table1", "recipe=papr"])
+    with pytest.raises(ConfigError, match="recipe='paper': experiment team_sizes has no recipes"):
+        experiments_config(["experiment=team_sizes", "recipe=paper"])
 
 
 def test_every_study_is_a_config_that_composes_and_validates():
@@ -496,6 +528,7 @@ def test_summarise_reports_percent_and_each_seed():
                 "sr": 0.5,
                 "team_sr": 0.0,
                 "cfi/0.5": 0.8,
+                "shape": 0.7,
                 "osc_accel": 0.2,
                 "osc_reversals": 0.1,
                 "path_efficiency": 0.9,
@@ -511,6 +544,7 @@ def test_summarise_reports_percent_and_each_seed():
     method.seeds = [0, 1]
     row = summarise(method, ("narrowing", "wedge", 5), scores, [0.5])
     assert row["sr"] == pytest.approx(50.0) and row["cfi"]["0.5"] == pytest.approx(80.0)
+    assert row["shape"] == pytest.approx(70.0)
     assert row["per_seed"]["sr"] == [50.0, 50.0] and row["train_seeds"] == [0, 1]
     # The formation error is a mean over every episode step (longer episodes weigh more).
     assert row["formation_error"] == pytest.approx((0.05 * 10 + 0.2 * 30) / 40)

@@ -175,13 +175,21 @@ def test_training_validation_and_test_corridors_differ():
 def test_test_cells_hold_out_every_preset_not_trained_on():
     config = validate(compose_config(["n_robots=[3,9]", "corridor=narrowing"]))
     cells = evaluation.test_cells(config)
-    corridors = {c for c, _, _ in cells}
-    assert corridors == {"random", "bridge", "curved", "user"}
+    corridors = [c for c, _, _ in cells]
+    assert list(dict.fromkeys(corridors)) == ["random", "bridge", "curved", "user", "zigzag"]
     assert {n for _, _, n in cells} == {3, 9}
     config = validate(compose_config(["corridor=random", "formation=all"]))
     cells = evaluation.test_cells(config, [3, 5, 7, 9])
-    assert {c for c, _, _ in cells} == {"random", "narrowing", "bridge", "curved", "user"}
-    assert len(cells) == 5 * 3 * 4
+    # The held-out shapes come last, so that the other cells keep their index (test seeds).
+    assert list(dict.fromkeys(c for c, _, _ in cells)) == [
+        "random",
+        "narrowing",
+        "bridge",
+        "curved",
+        "user",
+        "zigzag",
+    ]
+    assert len(cells) == 6 * 3 * 4
 
 
 @pytest.mark.parametrize(("formation", "n"), [("line", 9), ("circle", 9), ("wedge", 3)])

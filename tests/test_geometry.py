@@ -188,7 +188,7 @@ def test_side_walls_of_each_narrowing_section() -> None:
     close(v[0], [[0.05 * side, 0.0] for _ in mids for side in (-1.0, 1.0)])
 
 
-@pytest.mark.parametrize("corridor", ["narrowing", "bridge", "curved", "random"])
+@pytest.mark.parametrize("corridor", ["narrowing", "bridge", "curved", "random", "zigzag"])
 def test_walls_close_the_world_from_box_to_box(corridor: str) -> None:
     """Each side wall is one connected chain, and its flanges run from its mouths to the world
     box: there is no way around the corridor."""
@@ -331,7 +331,7 @@ def test_from_centreline_rejects_a_non_finite_world_box() -> None:
 # presets
 
 
-@pytest.mark.parametrize("corridor", ["narrowing", "bridge", "curved", "random"])
+@pytest.mark.parametrize("corridor", ["narrowing", "bridge", "curved", "random", "zigzag"])
 @pytest.mark.parametrize("formation", ["wedge", "line", "circle"])
 def test_presets_fit_every_team_from_3_to_9(corridor: str, formation: str) -> None:
     """Start and goal formations are clear of every wall and of each other, goals are the

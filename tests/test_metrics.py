@@ -15,8 +15,8 @@ from afor_trl.metrics import (
     SuccessTracker,
     bootstrap_ci,
     cfi,
-    episode_metrics,
-    evaluate,
+    collect_episodes,
+    episode_scores,
     formation_error,
     free_width,
     oscillation,
@@ -94,52 +94,21 @@ def test_formation_error_is_zero_on_the_template_and_grows_with_a_stretch():
     assert stretched == pytest.approx(0.5 * desired[i, j].mean().item(), rel=1e-5)
 
 
-def test_episode_metrics_read_each_envs_first_episode_only():
-    # env 0: team succeeds at t=1, then a second (failing) episode starts; env 1: robot 0
-    # collides, the episode is truncated at t=3.
-    done = [[False, True, False, True], [False, False, False, True]]
-    at_goal = [
-        [[0, 0, 0], [1, 1, 1], [0, 0, 0], [0, 0, 0]],
-        [[0, 0, 0], [0, 1, 0], [1, 1, 0], [1, 1, 0]],
-    ]
-    robot_hit = [
-        [[0, 0, 0], [0, 0, 0], [1, 1, 1], [0, 0, 0]],
-        [[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 0]],
-    ]
-    reward = torch.ones(2, 4, N)
-    offsets = formation_offsets("line", N)
-    position = offsets.expand(2, 4, N, 2).clone()
-    position[1] *= 2  # env 1 holds its formation at twice the spacing
-    data = transitions(done, at_goal, robot_hit, position=position, reward=reward)
-    metrics = episode_metrics(data, torch.cdist(offsets, offsets))
-    assert metrics["sr"] == pytest.approx((3 + 1) / 6)
-    assert metrics["team_success"] == pytest.approx(0.5)
-    assert metrics["episode_steps"] == pytest.approx((2 + 4) / 2)
-    assert metrics["return"] == pytest.approx((2 + 4) / 2)
-    line_error = torch.cdist(offsets, offsets)[torch.triu_indices(N, N, 1).unbind()].mean()
-    assert metrics["formation_error"] == pytest.approx(4 * line_error.item() / 6, rel=1e-5)
-
-
-def test_episode_metrics_refuse_a_rollout_too_short_for_an_episode():
-    data = transitions([[False, False]], per_robot([0, 0, 0], [0, 0, 0]))
-    with pytest.raises(ValueError, match="roll out longer"):
-        episode_metrics(data, torch.zeros(N, N))
-
-
-def test_evaluate_is_repeatable_and_leaves_the_global_rng_alone():
+def test_collected_episodes_are_repeatable_and_leave_the_global_rng_alone():
     torch.manual_seed(0)
     env = CorridorFormationEnv(num_envs=3, n_robots=N, formation="line", seed=0, max_steps=15)
     actor, _ = make_afor_actor_critic(env, comm_radius=2.0, **SMALL)
-    offsets = formation_offsets("line", N)
-    desired = torch.cdist(offsets, offsets)
     rng = torch.get_rng_state()
-    first = evaluate(env, actor, 15, desired, seed=7)
+    first = episode_scores(collect_episodes(env, actor, seed=7))
     assert torch.equal(torch.get_rng_state(), rng)
     env.rollout(5)  # moves the env's own generator on
-    assert evaluate(env, actor, 15, desired, seed=7) == first
-    assert first["episode_steps"] == 15  # no team reaches its goal in 15 steps
-    assert first["sr"] == 0.0
-    assert all(math.isfinite(v) for v in first.values())
+    again = episode_scores(collect_episodes(env, actor, seed=7))
+    assert first.keys() == again.keys()
+    for key, value in first.items():
+        torch.testing.assert_close(value, again[key], equal_nan=True)
+    assert first["steps"].tolist() == [15] * 3  # no team reaches its goal in 15 steps
+    assert first["sr"].tolist() == [0.0] * 3
+    assert 0 <= first["shape"].min() and first["shape"].max() <= 1
 
 
 R = 0.13

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from envs import REWARD_TERMS, CorridorFormationSim, RewardConfig
+from envs import REWARD_TERMS, CorridorFormationSim, RewardConfig, formation_offsets
 
 DT = 0.05
 ONLY = {k: 0.0 for k in ("progress", "goal", "robot_collision", "wall_collision", "gap")}
@@ -35,6 +35,7 @@ def test_weights_defaults_and_adapt_split() -> None:
             "gap": 2.0,
             "spring": 2.0,
             "damper": 1.0,
+            "smooth": 0.0,
         }
     )
     assert set(RewardConfig().weights()) == set(REWARD_TERMS)
@@ -200,9 +201,9 @@ def test_gap_term_for_the_outermost_robots_in_the_corridor() -> None:
     sim = row_sim((-0.9, -0.45, 0.0, 0.45, 0.9))
     sim.step(torch.zeros(1, 5, 2))
     assert sim.in_corridor()[0].all()
-    # The outer robots are 0.3 m from the side walls (x = ±1.2); target r + 0.1 = 0.23.
+    # The outer robots are 0.3 m from the side walls (x = ±1.2); target 2r = 0.26, CFI's.
     assert sim.wall_dist[0, [0, 4]].tolist() == pytest.approx([0.3, 0.3], abs=1e-6)
-    assert sim.reward_terms["gap"][0].tolist() == pytest.approx([-0.07, 0, 0, 0, -0.07], abs=1e-6)
+    assert sim.reward_terms["gap"][0].tolist() == pytest.approx([-0.04, 0, 0, 0, -0.04], abs=1e-6)
     torch.testing.assert_close(sim.reward, weighted_sum(sim))
     target = row_sim((-0.9, -0.45, 0.0, 0.45, 0.9), gap_target=0.2)
     target.step(torch.zeros(1, 5, 2))
@@ -211,8 +212,33 @@ def test_gap_term_for_the_outermost_robots_in_the_corridor() -> None:
     )
     only = row_sim((-1.0, -0.45, 0.0, 0.45, 0.8), **{**ONLY, "gap": 2.0}, adapt_weight=0.0)
     only.step(torch.zeros(1, 5, 2))
-    # Clearances 0.2 and 0.4: -2·|0.2 - 0.23| and -2·|0.4 - 0.23|.
-    assert only.reward[0].tolist() == pytest.approx([-0.06, 0, 0, 0, -0.34], abs=1e-6)
+    # Centres 0.2 and 0.4 m from the walls: -2·|0.2 - 0.26| and -2·|0.4 - 0.26|.
+    assert only.reward[0].tolist() == pytest.approx([-0.12, 0, 0, 0, -0.28], abs=1e-6)
+
+
+def test_the_gap_terms_optimum_is_cfis_target_width() -> None:
+    """A team whose outermost robots sit where the gap-use term is zero (its optimum) is at
+    CFI's target width τ = w − 4r: its gap score is 1 even at δ = 0.03."""
+    from afor_trl.metrics import cfi
+    from envs.rewards import wall_margin
+
+    half = 1.2 - wall_margin(0.13)  # narrowing's 2.4 m part: walls at x = ±1.2
+    xs = torch.linspace(-half, half, 5).tolist()
+    sim = row_sim(xs)
+    sim.step(torch.zeros(1, 5, 2))
+    assert sim.reward_terms["gap"][0].abs().max().item() < 1e-6
+    position = sim.pos[:, None]  # [E=1, T=1, n, 2]
+    # A line template as wide as the team, so that shape integrity is 1 and only the gap term
+    # is scored.
+    template = torch.stack([torch.tensor(xs), torch.zeros(5)], -1)
+    corridor = sim.corridor
+    scores = cfi(position, torch.ones(1, 1, dtype=torch.bool), corridor, template * 2, 0.13)
+    assert scores[0.03].item() == pytest.approx(1.0, abs=1e-5)
+    # 6 cm wider, as the gap target before the two agreed: 0 at δ = 0.03.
+    wider = position.clone()
+    wider[..., 0] *= (half + 0.03) / half
+    scores = cfi(wider, torch.ones(1, 1, dtype=torch.bool), corridor, template * 2, 0.13)
+    assert scores[0.03].item() == pytest.approx(0.5, abs=1e-4)  # gap 0, shape 1
 
 
 def test_gap_term_is_zero_outside_the_corridor() -> None:
@@ -335,3 +361,57 @@ def test_reward_terms_come_in_the_order_of_reward_terms() -> None:
     assert list(sim.reward_terms) == list(REWARD_TERMS)
     sim.reset(torch.tensor([True, False]))
     assert list(sim.reward_terms) == list(REWARD_TERMS)
+
+
+# ---------------------------------------------------------------------------------------------
+# rest lengths that follow the usable width (rest_lengths="width")
+
+
+def test_rest_lengths_follow_the_usable_width() -> None:
+    from envs.rewards import rest_lengths
+
+    wedge = formation_offsets("wedge", 5)  # 1.28 m wide, closest pair 0.45 m
+    template = torch.cdist(wedge, wedge)
+    usable = torch.tensor([2.0, 1.0, 0.4])  # wider than the template, 78 %, 31 %
+    rest = rest_lengths(wedge, usable, spacing=0.31)
+    torch.testing.assert_close(rest[..., 0], template)  # open space: the template
+    torch.testing.assert_close(rest[..., 1], template * (1.0 / 1.28))  # uniform: same shape
+    # Below the closest pair's spacing, only the across axis narrows further; no pair is
+    # closer than the spacing.
+    s_min = 0.31 / template[0, 1].item()
+    dx = (wedge[:, None, 0] - wedge[None, :, 0]) * (0.4 / 1.28)
+    dy = (wedge[:, None, 1] - wedge[None, :, 1]) * s_min
+    expected = torch.hypot(dx, dy).clamp_min(0.31).fill_diagonal_(0.0)
+    torch.testing.assert_close(rest[..., 2], expected)
+    assert rest[..., 2][~torch.eye(5, dtype=torch.bool)].min() >= 0.31 - 1e-6
+
+
+def test_the_spring_pulls_towards_the_width_rest_lengths_in_a_narrow_part() -> None:
+    # A wedge of five in narrowing's 1.6 m part (y in [-0.5, 0]; its back pair just behind,
+    # in the 2.0 m part): usable 1.6 − 4r = 1.08 m, 84 % of the wedge's 1.28 m, held at that
+    # scale.
+    wedge = formation_offsets("wedge", 5) * (1.08 / 1.28)
+    fixed = wedge_sim(wedge, rest_lengths="template")
+    width = wedge_sim(wedge, rest_lengths="width")
+    for sim in (fixed, width):
+        sim.step(torch.zeros(1, 5, 2))
+    assert width.reward_terms["spring"].abs().max().item() < 1e-5  # the scaled wedge is right
+    assert fixed.reward_terms["spring"].max().item() < -0.05  # the template's distances
+
+
+def wedge_sim(offsets, **reward) -> CorridorFormationSim:
+    sim = CorridorFormationSim(1, 5, "wedge", "narrowing", seed=0, reward=reward)
+    sim.pos = (offsets + torch.tensor([0.0, -0.33]))[None]
+    sim.vel = torch.zeros(1, 5, 2)
+    return sim
+
+
+def test_smooth_is_the_velocity_change_as_a_fraction_of_the_drives_limit() -> None:
+    reward = {**ONLY, "adapt_weight": 0.0, "smooth": 2.0}
+    sim = CorridorFormationSim(1, 3, "line", "bridge", seed=0, reward=reward)
+    sim.vel = torch.zeros(1, 3, 2)
+    sim.step(torch.tensor([[[0.0, 1.0], [0.0, 0.02], [0.0, 0.0]]]))
+    # a_max·dt = 0.05 m/s per step: the first robot changes at the limit, the second at 40 %.
+    assert sim.reward_terms["smooth"][0].tolist() == pytest.approx([-1.0, -0.4, 0.0], abs=1e-5)
+    assert sim.reward[0].tolist() == pytest.approx([-2.0, -0.8, 0.0], abs=1e-4)
+    assert RewardConfig().weights()["smooth"] == 0.0  # not in the paper's reward

@@ -19,6 +19,7 @@ from afor_trl.config import ConfigError, Schedule, TrainConfig, compose_config, 
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.run_log import METRICS, RunLog
+from afor_trl.selection import selection_score
 from afor_trl.train import (
     add_advantages,
     eval_score,
@@ -88,14 +89,13 @@ def test_smoke_run_writes_metrics_with_finite_losses(smoke_run):
 def test_smoke_run_keeps_the_best_evaluated_state(smoke_run):
     run_dir, _ = smoke_run
     rows = read_metrics(run_dir)
-    scores = [
-        (float(r["eval/sr"]), float(r["eval/team_success"]), -float(r["eval/formation_error"]))
-        for r in rows
-    ]
+    tc = validate(compose_config(SMOKE)).train
+    values = [{k: float(v) for k, v in r.items() if v} for r in rows]
+    scores = [selection_score(r, tc.selection, tc.select_min_sr) for r in values]
     best_iteration = 1 + max(range(len(scores)), key=lambda i: (scores[i], -i))
     best = torch.load(run_dir / "best_checkpoint.pt", weights_only=True)
     assert best["iteration"] == best_iteration
-    assert eval_score(best["history"][-1]) == pytest.approx(scores[best_iteration - 1])
+    assert eval_score(best["history"][-1], tc) == pytest.approx(scores[best_iteration - 1])
     final = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     if best_iteration == final["iteration"]:
         assert all(torch.equal(best["actor"][k], v) for k, v in final["actor"].items())
@@ -103,13 +103,18 @@ def test_smoke_run_keeps_the_best_evaluated_state(smoke_run):
         assert not all(torch.equal(best["actor"][k], v) for k, v in final["actor"].items())
 
 
-def test_eval_score_ranks_sr_then_team_success_then_formation_error():
+def test_eval_score_follows_the_runs_selection_rule():
     def row(sr, team, error):
         return {"eval/sr": sr, "eval/team_success": team, "eval/formation_error": error}
 
-    assert eval_score(row(0.9, 0.0, 1.0)) > eval_score(row(0.8, 1.0, 0.0))
-    assert eval_score(row(0.9, 0.5, 1.0)) > eval_score(row(0.9, 0.4, 0.0))
-    assert eval_score(row(0.9, 0.5, 0.1)) > eval_score(row(0.9, 0.5, 0.2))
+    older = validate(compose_config([*SMOKE, "train.selection=sr"])).train
+    assert eval_score(row(0.9, 0.0, 1.0), older) > eval_score(row(0.8, 1.0, 0.0), older)
+    assert eval_score(row(0.9, 0.5, 1.0), older) > eval_score(row(0.9, 0.4, 0.0), older)
+    assert eval_score(row(0.9, 0.5, 0.1), older) > eval_score(row(0.9, 0.5, 0.2), older)
+    # The default ranks SR below the bar, the formation above it (test_selection.py).
+    tc = validate(compose_config(SMOKE)).train
+    assert tc.selection == "formation"
+    assert eval_score(row(0.9, 0.0, 1.0), tc) > eval_score(row(0.8, 1.0, 0.0), tc)
 
 
 def test_smoke_run_writes_a_loadable_checkpoint(smoke_run):

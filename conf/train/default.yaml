@@ -33,6 +33,12 @@ target_kl: null  # stop an iteration's epochs once a minibatch's approximate KL 
 # of a run over several formations or team sizes (rounded up to whole episodes per task).
 eval_every: 20
 eval_episodes: 100
+# Which validation best_checkpoint.pt keeps (afor_trl/selection.py, docs/implementation.md
+# "Selecting the checkpoint"): formation: those with a validation SR >= select_min_sr first,
+# then the best formation score (mean CFI over the four deltas, less 0.1 per m/s^2 of mean
+# acceleration and 0.1 per lateral reversal per second); sr: SR, team success, formation error.
+selection: formation
+select_min_sr: 0.98
 checkpoint_every: 10  # iterations; a checkpoint is also written at the end and on Ctrl-C
 # Start the training sub-envs at random points of an episode (their first episodes are truncated
 # early), so that each batch mixes early and late phases instead of all sub-envs in lockstep.
