@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 CHECKPOINT_NAME = "checkpoint.pt"
-# The state at the evaluation with the best (SR, team success, −formation error) so far.
+# The state at the evaluation that ranks best so far (afor_trl.selection, train.selection).
 BEST_CHECKPOINT_NAME = "best_checkpoint.pt"
 # 2: actor and critic with separate trunks are one module each (afor_trl.modules.AFORNetwork);
 # their format-1 state dicts, of a TensorDictSequential (trunk, head), load into it as well.
@@ -321,8 +321,28 @@ def check_compatible(
             f"observation size: checkpoint {state['observation_dim']}, this run {observation_dim}"
         )
     if differ:
+        # Each differing key as an override that gives this run the checkpoint's value (also
+        # the defaults that changed since it was written, which no overrides.yaml holds).
+        fixes = " ".join(
+            f"{key}={_override_value(saved[key])}"
+            for key in sorted(saved.keys() | ours.keys())
+            if key in saved and key not in RESUME_MAY_DIFFER and saved.get(key) != ours.get(key)
+        )
         raise ConfigError(
             f"cannot resume from {path}: it was trained with a different setup; "
-            "pass the run's own overrides (its .hydra/overrides.yaml). Differences: "
+            "pass the run's own overrides (its .hydra/overrides.yaml"
+            + (f", here: {fixes}" if fixes else "")
+            + "). Differences: "
             + "; ".join(differ)
         )
+
+
+def _override_value(value: Any) -> str:
+    """``value`` as Hydra's command line writes it (``null``, ``[3,5]``, ``0.1``)."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_override_value(v) for v in value) + "]"
+    return str(value)

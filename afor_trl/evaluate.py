@@ -7,10 +7,11 @@
 
 ``checkpoint`` is a policy file of ``checkpoints/`` or a run's ``best_checkpoint.pt`` (or a
 list of them: the training seeds of one method, evaluated on the same episodes); ``algo=lf``
-(or ``greedy``) evaluates a scripted controller instead. ``formation``, ``corridor`` and
-``n_robots`` default to the checkpoint's (its first formation and team size; scripted: a wedge
-of 5 in ``narrowing``). ``corridor`` is a preset, ``random`` (held-out draws of the test
-split), ``user`` (the README's corridor) or a corridor file (:func:`load_corridor_file`). The
+(or ``greedy``, ``reference``) evaluates a scripted controller instead. ``formation``,
+``corridor`` and ``n_robots`` default to the checkpoint's (its first formation and team
+size; scripted: a wedge of 5 in ``narrowing``). ``corridor`` is a preset, ``random``
+(held-out draws of the test split), ``user`` (the README's corridor) or a corridor file
+(:func:`load_corridor_file`). The
 policies are executed as they were selected (the braking layer of ``env.eval_safety``) unless
 ``safety``, ``drive``, the noise keys or ``execution`` say otherwise
 (:class:`~afor_trl.conditions.Condition`). Every method and training seed sees the same
@@ -110,7 +111,9 @@ class EvaluateConfig:
         if self.algo in SCRIPTED and paths:
             raise ValueError(f"algo={self.algo} is a scripted controller: it takes no checkpoint")
         if self.algo not in SCRIPTED and not paths:
-            raise ValueError("give checkpoint=PATH (or a list of them), or algo=lf / greedy")
+            raise ValueError(
+                "give checkpoint=PATH (or a list of them), or algo=lf / greedy / reference"
+            )
         for p in paths:
             if not Path(p).is_file():
                 raise ValueError(f"checkpoint {p!r}: no such file")

@@ -194,7 +194,8 @@ def test_cells(
     :data:`HELD_OUT_SHAPES`, for each formation of the run and each team size (the run's, or
     ``team_sizes``)."""
     presets = (c for c in TEST_PRESETS if c != config.corridor.name)
-    corridors = ["random", *presets, USER, *HELD_OUT_SHAPES]
+    shapes = (c for c in HELD_OUT_SHAPES if c != config.corridor.name)
+    corridors = ["random", *presets, USER, *shapes]
     sizes = config.team_sizes if team_sizes is None else tuple(team_sizes)
     return [(c, f, n) for c in corridors for f in config.formation.names for n in sizes]
 

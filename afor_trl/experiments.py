@@ -45,6 +45,7 @@ from omegaconf import DictConfig, OmegaConf
 from afor_trl.checkpoint import (
     BEST_CHECKPOINT_NAME,
     CHECKPOINT_NAME,
+    _flatten,
     load_checkpoint,
     load_policy,
     policy_of,
@@ -58,6 +59,7 @@ from afor_trl.config import (
     compose_config,
     config_dir,
     config_with_overrides,
+    stored_config_defaults,
     validate,
 )
 from afor_trl.evaluate import run_tool
@@ -96,6 +98,10 @@ log = logging.getLogger(__name__)
 REPORTS = {"table1": table1_markdown, "team_sizes": team_sizes_markdown, "study": study_markdown}
 RECIPE_CORRIDOR = "random"  # the learned methods' training corridors (the generalising recipe)
 ALL_RECIPES = "all"
+SELECTED_ON = {  # the manifest's words for train.selection (afor_trl.selection)
+    "formation": "validation split (SR >= train.select_min_sr first, then the formation score)",
+    "sr": "validation split (best eval SR, team success, formation error)",
+}
 
 
 @dataclass
@@ -114,6 +120,8 @@ class Recipe:
         conditions: what every method is executed under.
         method_conditions: a method's own condition instead of ``conditions`` (e.g. the
             scripted references with the braking layer beside policies without it).
+        requires: config values (dotted keys, e.g. ``env.eval_safety: brake``) a policy file
+            must have been trained with to count as this recipe's (:func:`find_policies`).
     """
 
     description: str = ""
@@ -124,6 +132,7 @@ class Recipe:
     sizes: list[int] | None = None
     conditions: list[Condition] | None = None
     method_conditions: dict[str, Condition] | None = None
+    requires: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -202,10 +211,18 @@ class ExperimentsConfig:
             raise ValueError(f"recipe={self.recipe!r}: experiment {self.name} has no recipes")
         for name, r in self.recipes.items():
             if r.corridor not in CORRIDORS:
-                raise ValueError(f"recipes.{name}.corridor must be one of {list(CORRIDORS)}")
+                raise ValueError(
+                    f"recipes.{name}.corridor must be one of {list(CORRIDORS)}, got {r.corridor!r}"
+                )
             bad = [c for c in r.corridors or [] if c not in (*CORRIDORS, USER)]
             if bad:
-                raise ValueError(f"recipes.{name}.corridors: {bad} not among {list(CORRIDORS)}")
+                raise ValueError(f"recipes.{name}.corridors: {bad} not among {[*CORRIDORS, USER]}")
+            if r.sizes is not None and (
+                not r.sizes or any(not 2 <= n <= MAX_ROBOTS for n in r.sizes)
+            ):
+                raise ValueError(f"recipes.{name}.sizes must be team sizes in [2, {MAX_ROBOTS}]")
+        if self.recipes and self.report != "table1":
+            raise ValueError("recipes are reported by report=table1 only (a section per recipe)")
         for name in [*self.method_conditions] + [
             m for r in self.recipes.values() for m in (r.method_conditions or {})
         ]:
@@ -271,11 +288,14 @@ def policy_name(method: str, formation: str, sizes: Sequence[int], corridor: str
 
 
 def find_policies(
-    folders: Sequence[Path], corridor: str = RECIPE_CORRIDOR
+    folders: Sequence[Path], corridor: str = RECIPE_CORRIDOR, requires: dict[str, Any] | None = None
 ) -> dict[tuple[str, str, int], list[Path]]:
     """The recipe's policies in ``folders``, by ``(method, formation, seed)``: those trained
-    on ``corridor`` for a single formation, as policy files (``*.pt``) or as training
-    runs' ``best_checkpoint.pt`` (a folder of run directories, e.g. a sweep's)."""
+    on ``corridor`` for a single formation with the config values ``requires`` (dotted keys;
+    a key a stored config lacks counts as its :func:`stored_config_defaults` value), as policy
+    files (``*.pt``) or as training runs' ``best_checkpoint.pt`` (a folder of run
+    directories, e.g. a sweep's)."""
+    defaults = _flatten(stored_config_defaults())
     found: dict[tuple[str, str, int], list[Path]] = {}
     for folder in folders:
         paths = [*Path(folder).glob("*.pt"), *Path(folder).glob(f"*/{BEST_CHECKPOINT_NAME}")]
@@ -289,9 +309,19 @@ def find_policies(
             formations = config["formation"]["name"]
             if config["corridor"]["name"] != corridor or isinstance(formations, list):
                 continue
+            flat = {**defaults, **_flatten(config)}
+            if not all(_same(flat.get(k, "<absent>"), v) for k, v in (requires or {}).items()):
+                continue
             key = (config["algo"]["name"], formations, int(config["seed"]))
             found.setdefault(key, []).append(path)
     return found
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether a stored config value equals a required one (lists and tuples alike)."""
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return list(a) == list(b)
+    return a == b
 
 
 def export_run(run_dir: Path, folder: Path, **notes: Any) -> dict[str, Any]:
@@ -322,7 +352,7 @@ def export_run(run_dir: Path, folder: Path, **notes: Any) -> dict[str, Any]:
         "train_minutes": round(history[-1]["time/elapsed_s"] / 60, 2) if history else None,
         "policy_iteration": best["iteration"],
         "policy_frames": best["frames"],
-        "selected_on": "validation split (best eval SR, team success, formation error)",
+        "selected_on": SELECTED_ON[config.train.selection],
         **notes,
         "config": best["config"],
     }
@@ -382,8 +412,8 @@ def _methods(cfg: ExperimentsConfig, out: Path) -> tuple[dict[tuple[str, str], M
     """The policies of every learned method × formation (missing ones trained with
     ``source=train``) and the list of what is missing."""
     folders = [Path(cfg.checkpoints), _export_folder(cfg, out)]
-    corridor = next(iter(cfg.recipes.values())).corridor if cfg.recipes else RECIPE_CORRIDOR
-    found = find_policies([f for f in folders if f.is_dir()], corridor)
+    recipe = next(iter(cfg.recipes.values())) if cfg.recipes else Recipe()
+    found = find_policies([f for f in folders if f.is_dir()], recipe.corridor, recipe.requires)
     methods, missing = {}, []
     for m in (m for m in cfg.methods if m in LEARNED):
         for f in cfg.formations:

@@ -169,8 +169,9 @@ def header(cfg: ExperimentsConfig, missing: list[str], seconds: float) -> list[s
         f"code {code_version()[:12]}.",
         "",
         f"Command: `{cfg.command()}`; {cfg.episodes} {cfg.split}-split episodes per cell and "
-        f"training seed ({SEEDING_TEXT[cfg.seeding]}), deterministic policies, policies of "
-        f"`{cfg.checkpoints}`; evaluation took {seconds / 60:.1f} min. {DEFINITIONS} A row of "
+        f"training seed ({SEEDING_TEXT[cfg.seeding]}), deterministic policies, "
+        + ("each recipe's policies" if cfg.recipes else f"policies of `{cfg.checkpoints}`")
+        + f"; evaluation took {seconds / 60:.1f} min. {DEFINITIONS} A row of "
         "fewer than three training seeds holds less of the spread between training runs (one "
         "seed: none, its interval is over episodes only), so its interval understates the "
         "uncertainty.",
@@ -310,7 +311,9 @@ def table1_markdown(
         chosen = [r for r in rows if r.get("recipe") == recipe]
         level = "##"
         if recipe is not None:
-            lines += [f"## Recipe `{recipe}`", "", cfg.recipes[recipe].description.strip(), ""]
+            folder = cfg.for_recipe(recipe).checkpoints
+            about = cfg.recipes[recipe].description.strip()
+            lines += [f"## Recipe `{recipe}`", "", f"{about} Policies: `{folder}`.", ""]
             level = "###"
         lines += _table1_section(chosen, cfg.deltas, level)
     return "\n".join(lines)

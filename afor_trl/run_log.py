@@ -84,7 +84,9 @@ class RunLog:
         self._file = self._csv = self._stream = None
         if kind is not LoggerKind.none:
             self._file = open(run_dir / METRICS_FILE, "w", newline="")
-            fields = (*METRICS, *extra_metrics)
+            fields = [*METRICS, *extra_metrics]
+            # Columns an older run logged and this version no longer does (e.g. eval/return).
+            fields += [k for k in dict.fromkeys(k for r in history for k in r) if k not in fields]
             self._csv = csv.DictWriter(self._file, fieldnames=fields, restval="")
             self._csv.writeheader()
         self._stream = make_stream_logger(kind, run_dir, options)

@@ -59,7 +59,9 @@ def selection_score(
     docstring): ``(passed, primary, secondary)``, compared in that order."""
     sr = _value(row, "eval/sr")
     if selection == "sr":
-        return (sr, _value(row, "eval/team_success"), -_value(row, "eval/formation_error"))
+        error = row.get("eval/formation_error", math.nan)
+        error = math.inf if error is None or math.isnan(error) else float(error)
+        return (sr, _value(row, "eval/team_success"), -error)
     if selection != "formation":
         raise ValueError(f"selection must be one of {list(SELECTIONS)}, got {selection!r}")
     score = formation_score(row)

@@ -21,7 +21,7 @@ from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 
 from afor_trl.config import Config, TrainConfig
 from afor_trl.env import CorridorFormationEnv
-from afor_trl.evaluation import formation_template, make_env, split_seed
+from afor_trl.evaluation import make_env, split_seed
 from afor_trl.metrics import CFI_DELTAS, SuccessTracker, collect_episodes, episode_scores
 from afor_trl.selection import formation_score
 
@@ -39,7 +39,7 @@ __all__ = [
 @dataclass
 class Task:
     """One formation at one team size of a run: its training env, and its validation env with
-    the seed of its episodes and the template distances the formation error compares with.
+    the seed of its episodes.
     :func:`add_collectors` adds the collector, replay buffer and success tracker, which need
     the policy."""
 
@@ -48,7 +48,6 @@ class Task:
     env: CorridorFormationEnv
     eval_env: CorridorFormationEnv
     eval_seed: int
-    desired: torch.Tensor  # [n, n] template distances, for the formation error
     collector: Collector | None = None
     replay_buffer: ReplayBuffer | None = None
     tracker: SuccessTracker | None = None
@@ -67,7 +66,6 @@ def make_tasks(config: Config) -> list[Task]:
     share, executed = len(config.tasks), config.executed()
     for k, (formation, n) in enumerate(config.tasks):
         eval_seed = split_seed("validation", config.seed, k)
-        offsets = formation_template(config, formation, n).to(config.device)
         tasks.append(
             Task(
                 formation=formation,
@@ -87,7 +85,6 @@ def make_tasks(config: Config) -> list[Task]:
                     n_robots=n,
                 ),
                 eval_seed=eval_seed,
-                desired=torch.cdist(offsets, offsets),
             )
         )
     return tasks

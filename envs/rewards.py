@@ -33,6 +33,7 @@ from envs.corridor import Corridor
 __all__ = [
     "REWARD_TERMS",
     "RewardConfig",
+    "GAP_MODES",
     "REST_CLEARANCE",
     "REST_LENGTHS",
     "WALL_MARGIN_RADII",
@@ -40,6 +41,7 @@ __all__ = [
     "free_width",
     "gap",
     "pair_weights",
+    "team_width_gap",
     "progress",
     "rest_lengths",
     "smooth",
@@ -50,6 +52,7 @@ __all__ = [
 ]
 
 REST_LENGTHS = ("template", "width")
+GAP_MODES = ("outermost", "team_width")
 REST_CLEARANCE = 0.05  # m between two robots' surfaces at the closest rest length ("width")
 WALL_MARGIN_RADII = 2.0
 """Where a team uses the free width: the outermost robots' centres ``WALL_MARGIN_RADII · r``
@@ -100,6 +103,10 @@ class RewardConfig:
     # The spring's rest lengths d_ij: the template's ("template", the paper's eq. 2), or the
     # template scaled to the usable width where the team is ("width", :func:`rest_lengths`).
     rest_lengths: str = "template"
+    # What gap use scores: the two outermost robots' wall distances ("outermost", the authors'
+    # code), or the team's width against CFI's target min(W*, w − 4r), for every robot and
+    # step ("team_width", :func:`team_width_gap`).
+    gap_mode: str = "outermost"
     # The clearance (m) from the wall's surface the outermost robots aim for; None: CFI's,
     # ``wall_margin(r) − r`` (one radius, their centres 2r from the wall). Policies trained
     # before the two agreed stored 0.1.
@@ -131,6 +138,8 @@ class RewardConfig:
             raise ValueError(
                 f"rest_lengths must be one of {list(REST_LENGTHS)}, got {self.rest_lengths!r}"
             )
+        if self.gap_mode not in GAP_MODES:
+            raise ValueError(f"gap_mode must be one of {list(GAP_MODES)}, got {self.gap_mode!r}")
         if self.goal_radius <= 0:
             raise ValueError(f"goal_radius must be > 0, got {self.goal_radius!r}")
 
@@ -181,6 +190,17 @@ def free_width(corridor: Corridor, position: Tensor) -> tuple[Tensor, Tensor]:
     w = torch.where(inside.any(-1), w, world)
     _, _, lateral, _ = corridor.project(position.mean(-2))  # [E, T, 2]
     return w, lateral
+
+
+def team_width_gap(position: Tensor, lateral: Tensor, usable: Tensor, width: float) -> Tensor:
+    """``−|W − T|`` ``[n, B]`` (the same for every robot of a team) for positions ``[2, n, B]``:
+    ``W`` the team's extent along its ``lateral`` axis ``[2, B]``, ``T = min(width, usable)``
+    the target CFI scores (``width`` the template's ``W*``, ``usable`` ``[B]`` the free width
+    less the wall margins)."""
+    lat = dot(position, lateral.unsqueeze(1))  # [n, B]
+    team = lat.amax(0) - lat.amin(0)
+    miss = (team - usable.clamp(max=width)).abs_().neg_()
+    return miss.expand(position.shape[1], -1).clone()
 
 
 def rest_lengths(offsets: Tensor, usable: Tensor, spacing: float) -> Tensor:

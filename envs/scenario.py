@@ -531,22 +531,45 @@ class CorridorFormationSim:
             self._cache["to_target"] = d.mul_(dot(d, d).clamp_min_(1e-12).rsqrt_())
         return self._cache["to_target"]
 
+    def _usable_width(self) -> tuple[Tensor, Tensor]:
+        """``(usable [B], lateral [2, B])``: the free width over the team's extent less the
+        wall margins (CFI's ``w − 4r``, :func:`envs.rewards.free_width`) and the corridor's
+        lateral axis at the team's centroid; once per step."""
+        if "usable" not in self._cache:
+            corridor = self.corridor
+            if corridor.batch_size != self.num_envs:  # one corridor for every sub-env
+                if getattr(self, "_shared_corridor", (None,))[0] is not corridor:
+                    zeros = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+                    self._shared_corridor = (corridor, corridor.index(zeros))
+                corridor = self._shared_corridor[1]
+            w, lateral = rewards.free_width(corridor, self._p.permute(2, 1, 0).unsqueeze(1))
+            usable = w[:, 0] - 2 * rewards.wall_margin(self.cfg.radius)
+            self._cache["usable"] = (usable, lateral[:, 0].t())
+        return self._cache["usable"]
+
     def _rest_lengths(self) -> Tensor:
         """``[n, n, B]`` the spring's rest lengths: the template's distances, or with
         ``reward.rest_lengths="width"`` the template scaled to the usable width where the team
         is (:func:`envs.rewards.rest_lengths`)."""
         if self.cfg.reward.rest_lengths == "template":
             return self._d
-        corridor = self.corridor
-        if corridor.batch_size != self.num_envs:  # one corridor for every sub-env
-            if getattr(self, "_shared_corridor", (None,))[0] is not corridor:
-                zeros = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-                self._shared_corridor = (corridor, corridor.index(zeros))
-            corridor = self._shared_corridor[1]
-        w, _ = rewards.free_width(corridor, self._p.permute(2, 1, 0).unsqueeze(1))
-        usable = w[:, 0] - 2 * rewards.wall_margin(self.cfg.radius)
         spacing = 2 * self.cfg.radius + rewards.REST_CLEARANCE
-        return rewards.rest_lengths(self.offsets, usable, spacing)
+        return rewards.rest_lengths(self.offsets, self._usable_width()[0], spacing)
+
+    def _gap(self, travel_dir: Tensor) -> Tensor:
+        """``[n, B]`` the gap-use term of ``reward.gap_mode``."""
+        rc = self.cfg.reward
+        if rc.gap_mode == "team_width":
+            usable, lateral = self._usable_width()
+            width = float(self.offsets[:, 0].max() - self.offsets[:, 0].min())
+            return rewards.team_width_gap(self._p, lateral, usable, width)
+        return rewards.gap(
+            self._p,
+            self._wall_dist,
+            travel_dir,
+            self._in_corridor(),
+            rc.gap_centre(self.cfg.radius),
+        )
 
     def _compute_rewards(self, pair_d2: Tensor, travel_dir: Tensor, previous: Tensor) -> None:
         """The reward terms (:mod:`envs.rewards`) and weighted reward of the step just made,
@@ -560,13 +583,7 @@ class CorridorFormationSim:
             "goal": (near & ~self._reached).float(),
             "robot_collision": self._robot_hit.float().neg_(),
             "wall_collision": self._wall_hit.float().neg_(),
-            "gap": rewards.gap(
-                self._p,
-                self._wall_dist,
-                travel_dir,
-                self._in_corridor(),
-                rc.gap_centre(self.cfg.radius),
-            ),
+            "gap": self._gap(travel_dir),
             "spring": rewards.spring(pair_d2, self._rest_lengths(), self._pair_w),
             "damper": rewards.damper(self._v, self._pair_w),
             "smooth": rewards.smooth(self._v, previous, self.cfg.a_max * self.cfg.dt),

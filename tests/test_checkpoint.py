@@ -158,3 +158,17 @@ def test_check_compatible_names_every_difference():
     ):
         assert difference in message
     assert "logger" not in message
+    # The overrides that give this run the checkpoint's values, also for changed defaults.
+    assert "here: algo.name=afor algo.reward.alpha=0.5 n_robots=5)" in message
+
+
+def test_an_older_run_resumes_under_the_rules_it_was_trained_with():
+    """A checkpoint written before selection and the wall margin changed stores neither
+    train.selection nor gap_target=null: the message names both overrides."""
+    old = {"train": {"epochs": 4}, "algo": {"reward": {"gap_target": 0.1}}}
+    ours = {
+        "train": {"epochs": 4, "selection": "formation"},
+        "algo": {"reward": {"gap_target": None}},
+    }
+    with pytest.raises(ConfigError, match="here: algo.reward.gap_target=0.1 train.selection=sr"):
+        check_compatible({"config": old, "observation_dim": 3}, ours, 3, "ck.pt")

@@ -336,7 +336,8 @@ def test_evaluate_cli(tmp_path):
 def test_experiments_from_checkpoints_report_what_is_missing(tmp_path):
     folder = tmp_path / "ck"
     folder.mkdir()
-    shutil.copy(POLICY, folder)
+    shutil.copy(REPO / "checkpoints" / "default" / POLICY.name, folder)  # the recipe's
+    shutil.copy(POLICY, folder / "no_layer.pt")  # not the default recipe's: left out
     cfg = experiments_config(
         [
             "experiment=table1",
@@ -465,6 +466,7 @@ def test_experiments_train_what_is_missing(tmp_path):
     cfg = experiments_config(
         [
             "experiment=team_sizes",
+            "methods=[afor]",
             "source=train",
             f"checkpoints={tmp_path / 'none'}",
             "train_seeds=[3]",

@@ -415,3 +415,14 @@ def test_smooth_is_the_velocity_change_as_a_fraction_of_the_drives_limit() -> No
     assert sim.reward_terms["smooth"][0].tolist() == pytest.approx([-1.0, -0.4, 0.0], abs=1e-5)
     assert sim.reward[0].tolist() == pytest.approx([-2.0, -0.8, 0.0], abs=1e-4)
     assert RewardConfig().weights()["smooth"] == 0.0  # not in the paper's reward
+
+
+def test_team_width_gap_scores_the_teams_width_against_cfis_target() -> None:
+    # A row of five 0.2 m apart (0.8 m wide) in narrowing's 2.4 m part: the target is the
+    # wedge's 1.28 m (narrower than 2.4 − 4r), missed by 0.48 m, for every robot.
+    xs = (-0.4, -0.2, 0.0, 0.2, 0.4)
+    sim = row_sim(xs, gap_mode="team_width")
+    sim.step(torch.zeros(1, 5, 2))
+    assert sim.reward_terms["gap"][0].tolist() == pytest.approx([-0.48] * 5, abs=1e-5)
+    with pytest.raises(ValueError, match="gap_mode"):
+        RewardConfig(gap_mode="widest")

@@ -450,3 +450,16 @@ def test_a_streaming_logger_without_its_package_is_refused(monkeypatch):
     )
     with pytest.raises(ConfigError, match="logger=wandb needs the wandb package"):
         validate(compose_config(["logger=wandb"]))
+
+
+def test_a_resumed_history_keeps_the_columns_an_older_version_logged(tmp_path):
+    from afor_trl.config import LoggerKind, LoggerOptions
+
+    older = [{"iteration": 1, "frames": 10, "eval/sr": 0.5, "eval/return": 3.0}]
+    options = LoggerOptions(project="p", name=None, offline=False, tracking_uri=None)
+    log = RunLog(tmp_path, LoggerKind.csv, older, options)
+    log.log({"iteration": 2, "frames": 20, "eval/sr": 0.6, "eval/cfi/0.5": 0.8})
+    log.close()
+    rows = read_metrics(tmp_path)
+    assert [r["eval/return"] for r in rows] == ["3.0", ""]
+    assert [r["eval/cfi/0.5"] for r in rows] == ["", "0.8"]

@@ -33,6 +33,7 @@ recipes:
     corridor: narrowing
     train_overrides: [corridor=narrowing, n_robots=5, env.safety=none, env.eval_safety=null]
     corridors: [narrowing]
+    requires: {n_robots: 5, env.safety: none, env.eval_safety: null}
     method_conditions:
       greedy: {safety: brake}
       reference: {safety: brake}
@@ -45,6 +46,14 @@ recipes:
     corridor: random
     train_overrides: []
     corridors: [narrowing, bridge, curved, random]
+    # The shipped recipe: n = 3-9 on random corridors (not corridor=varied's wider shapes),
+    # trained without the layer, selected with it.
+    requires:
+      n_robots: [3, 5, 7, 9]
+      env.safety: none
+      env.eval_safety: brake
+      corridor.turns: null  # the simulator's: none
+      corridor.rooms: null
     method_conditions:
       lf: {safety: brake}
       greedy: {safety: brake}
