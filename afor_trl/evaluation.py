@@ -43,6 +43,7 @@ from afor_trl.config import (
     ConfigError,
     compose_config,
     config_with_overrides,
+    stored_config_defaults,
     validate,
 )
 from afor_trl.env import CorridorFormationEnv
@@ -257,7 +258,9 @@ def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
     for path in paths:
         state = load_policy(path, device)
         config = validate(config_with_overrides(state["config"], [f"device={device}"]))
-        flat = {k: v for k, v in _flatten(state["config"]).items() if k not in _SEED_KEYS}
+        # A key added after a file was written counts as its default (what its version did).
+        stored = {**_flatten(stored_config_defaults()), **_flatten(state["config"])}
+        flat = {k: v for k, v in stored.items() if k not in _SEED_KEYS}
         if reference is None:
             reference = (path, flat)
         elif flat != reference[1]:

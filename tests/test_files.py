@@ -123,7 +123,8 @@ def test_training_on_file_corridors_and_formations(files, tmp_path):
     train(compose_config(overrides), tmp_path / "run")
     cells = json.loads((tmp_path / "run" / "test_metrics.json").read_text())
     # Tested on every preset and held-out random corridors, never on its own corridor.
-    assert {c["corridor"] for c in cells} == {"random", "narrowing", "bridge", "curved", "user"}
+    expected = {"random", "narrowing", "bridge", "curved", "user", "zigzag"}
+    assert {c["corridor"] for c in cells} == expected
     assert {(c["formation"], c["n_robots"]) for c in cells} == {("file", 4)}
     # A corridor file the team does not fit in: a clear error before training.
     thin = tmp_path / "thin.yaml"
