@@ -419,10 +419,14 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize(
-    ("folder", "safety", "executed"),
-    [("no_layer", "none", "none"), ("default", "none", "brake")],
+    ("folder", "safety", "executed", "formations"),
+    [
+        ("no_layer", "none", "none", {"circle", "wedge", "line"}),
+        ("default", "none", "brake", {"circle", "wedge", "line"}),
+        ("paper", "none", "none", {"circle", "wedge"}),  # the line is not trained yet
+    ],
 )
-def test_the_shipped_policies_load_and_act(folder, safety, executed):
+def test_the_shipped_policies_load_and_act(folder, safety, executed, formations):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from afor_trl.checkpoint import load_policy
@@ -431,7 +435,7 @@ def test_the_shipped_policies_load_and_act(folder, safety, executed):
 
     manifest = json.loads((REPO / "checkpoints" / "manifest.json").read_text())
     manifest = [e for e in manifest if e["file"].startswith(f"{folder}/")]
-    assert {m["formation"][0] for m in manifest} == {"circle", "wedge", "line"}
+    assert {m["formation"][0] for m in manifest} == formations
     assert {
         p.relative_to(REPO / "checkpoints").as_posix()
         for p in (REPO / "checkpoints" / folder).glob("*.pt")
