@@ -21,7 +21,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from envs.corridor import Corridor
-from envs.rewards import free_width, wall_margin
+from envs.rewards import free_width, template_width, wall_margin
 
 __all__ = [
     "CFI_DELTAS",
@@ -111,12 +111,6 @@ def shape_integrity(position: Tensor, template: Tensor) -> Tensor:
     cross = (x.conj() * y).sum(-1).abs().square()
     norms = x.abs().square().sum(-1) * y.abs().square().sum(-1)
     return torch.where(norms > 1e-12, cross / norms.clamp_min(1e-12), torch.zeros_like(cross))
-
-
-def template_width(template: Tensor) -> float:
-    """``W*``: the template's extent (centre to centre) across the direction of travel (the
-    team frame's x axis, docs/definitions.md §3)."""
-    return float(template[:, 0].max() - template[:, 0].min())
 
 
 def cfi(

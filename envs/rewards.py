@@ -42,6 +42,7 @@ __all__ = [
     "gap",
     "pair_weights",
     "team_width_gap",
+    "template_width",
     "progress",
     "rest_lengths",
     "smooth",
@@ -203,6 +204,12 @@ def team_width_gap(position: Tensor, lateral: Tensor, usable: Tensor, width: flo
     return miss.expand(position.shape[1], -1).clone()
 
 
+def template_width(template: Tensor) -> float:
+    """``W*``: the template's extent (centre to centre) across the direction of travel (the
+    team frame's x axis, docs/definitions.md §3)."""
+    return float(template[:, 0].max() - template[:, 0].min())
+
+
 def rest_lengths(offsets: Tensor, usable: Tensor, spacing: float) -> Tensor:
     """``[n, n, B]`` the spring's rest lengths for a team whose usable width is ``usable``
     ``[B]`` (``rest_lengths="width"``): the template ``offsets`` ``[n, 2]`` (team frame, x
@@ -217,7 +224,7 @@ def rest_lengths(offsets: Tensor, usable: Tensor, spacing: float) -> Tensor:
     dy = offsets[:, None, 1] - offsets[None, :, 1]
     d = torch.hypot(dx, dy)
     off_diag = ~torch.eye(offsets.shape[0], dtype=torch.bool, device=offsets.device)
-    width = float(offsets[:, 0].max() - offsets[:, 0].min())
+    width = template_width(offsets)
     s_min = min(1.0, spacing / float(d[off_diag].min()))
     across = (usable / max(width, 1e-9)).clamp(max=1.0)  # [B]
     along = across.clamp(min=s_min)

@@ -194,6 +194,7 @@ class CorridorFormationSim:
             self._ray_dirs = torch.stack([ang.sin(), ang.cos()], -1)  # first ray points along +y
         self._walls = WallTable(self.corridor.walls, n, self._ray_dirs)
         self._d = self.desired[:, :, None].expand(n, n, B).contiguous()
+        self._template_width = rewards.template_width(self.offsets)  # W*, once
         self._off = self.offsets.t()[:, :, None].expand(2, n, B).contiguous()
         self._self_pair = self_pair_offset(n, B, dev)
         self._cache: dict[str, Tensor] = {}
@@ -561,8 +562,7 @@ class CorridorFormationSim:
         rc = self.cfg.reward
         if rc.gap_mode == "team_width":
             usable, lateral = self._usable_width()
-            width = float(self.offsets[:, 0].max() - self.offsets[:, 0].min())
-            return rewards.team_width_gap(self._p, lateral, usable, width)
+            return rewards.team_width_gap(self._p, lateral, usable, self._template_width)
         return rewards.gap(
             self._p,
             self._wall_dist,
