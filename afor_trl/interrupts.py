@@ -1,6 +1,8 @@
-"""How a training run stops on a signal: Ctrl-C (SIGINT), or the SIGTERM a cluster sends
-before preemption or at the time limit. The first one lets the iteration end and its checkpoint
-be written; the run then raises :class:`Interrupted`, and the same command continues it."""
+"""How a training run stops on a signal: Ctrl-C (SIGINT), the SIGTERM a cluster sends before
+preemption, or the SIGUSR2 Slurm sends submitit's jobs before their time limit. The first one
+lets the iteration end and its checkpoint be written; the run then raises :class:`Interrupted`
+(after SIGUSR2 under submitit, it hands the signal on to submitit's handler, which requeues
+the job), and the same command continues it."""
 
 from __future__ import annotations
 
@@ -30,7 +32,10 @@ class InterruptFlag:
     another exception and leave the modules half swapped.) Outside the main thread, where
     signals cannot be caught, it does nothing."""
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    # SIGUSR2 (not on Windows): submitit's timeout and preemption signal.
+    SIGNALS = tuple(
+        getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGUSR2") if hasattr(signal, name)
+    )
 
     def __init__(self) -> None:
         self.requested = False
@@ -49,6 +54,15 @@ class InterruptFlag:
             name,
             name,
         )
+
+    def hand_over(self) -> None:
+        """Once the checkpoint is written: a caught SIGUSR2 goes on to the Python handler it
+        displaced (submitit's, which requeues the job and exits); nothing otherwise."""
+        usr2 = getattr(signal, "SIGUSR2", None)
+        previous = self._previous.get(usr2)
+        if usr2 is not None and self.signum == usr2 and callable(previous):
+            self.restore()
+            signal.raise_signal(usr2)
 
     def restore(self) -> None:
         for signum, previous in self._previous.items():

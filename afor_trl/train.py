@@ -249,6 +249,7 @@ def _train(
             paths = checkpoint_paths(run_dir, run, tc, interrupt.requested, is_best)
             write_checkpoints(paths, config_dict, run, run_log.history, tasks, learner)
             if interrupt.requested:
+                interrupt.hand_over()  # under submitit, SIGUSR2 requeues the job from here
                 raise stopped_interrupted(interrupt.signum, checkpoint_path, run)
             tick = time.perf_counter()
         finished = True

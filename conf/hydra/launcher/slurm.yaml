@@ -16,6 +16,8 @@ gpus_per_node: 1
 mem_gb: 32
 partition: null  # your cluster's partition
 array_parallelism: 32  # jobs of the sweep running at once
-# Requeues after a timeout or preemption; each job continues its own run directory's
-# checkpoint (resume=auto), having checkpointed on Slurm's SIGTERM.
+# Slurm sends SIGUSR2 signal_delay_s (the plugin's 120) before timeout_min: the run ends its
+# iteration and writes its checkpoint, then submitit requeues the job (same overrides, same run
+# directory), up to max_num_timeout times, and the job continues that checkpoint.pt
+# (resume=auto). On SIGTERM (preemption) a run also ends its iteration and checkpoints first. Rehearsed locally by hydra/launcher=local (tests/test_cluster.py).
 max_num_timeout: 3
