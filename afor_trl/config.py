@@ -170,6 +170,11 @@ OLDER_CONFIG_VALUES: dict[str, Any] = {
         "curriculum_threshold": 0.7,
         "selection": "sr",
         "select_min_sr": 0.98,
+        "teacher": None,
+        "teacher_coef": 1.0,
+        "teacher_until": None,
+        "teacher_frames": 0,
+        "teacher_epochs": 10,
     },
     "env": {
         "waypoints": ScenarioConfig.waypoints,

@@ -10,7 +10,9 @@ Keys (TorchRL's multi-agent convention, group ``"agents"``, ``B = num_envs``, ``
   (``progress``, ``goal``, ``robot_collision``, ``wall_collision``, ``gap``, ``spring``,
   ``damper``) and the bool flags ``robot_collision_event``, ``wall_collision_event``, ``at_goal``;
 - root ``done`` / ``terminated`` / ``truncated`` ``[B, 1]``: terminated when every robot has
-  reached its goal, truncated at ``max_steps`` (kept apart so GAE bootstraps on truncation).
+  reached its goal, truncated at ``max_steps`` (kept apart so GAE bootstraps on truncation);
+- with ``teacher``, ``("agents", "teacher_action")`` ``[B, n, 2]``: what that scripted
+  controller would command in the current state (a training label; no policy reads it).
 """
 
 from __future__ import annotations
@@ -21,9 +23,11 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.corridor import Corridor
+from envs.heuristics import SCRIPTED
 from envs.scenario import REWARD_TERMS, CorridorFormationSim
 
 FLAGS = ("robot_collision_event", "wall_collision_event", "at_goal")
+TEACHER_KEY = ("agents", "teacher_action")
 
 
 class CorridorFormationEnv(EnvBase):
@@ -36,6 +40,10 @@ class CorridorFormationEnv(EnvBase):
         corridor: ``"narrowing"``, ``"bridge"``, ``"curved"``, ``"random"`` or a ``Corridor``.
         device: where every tensor lives.
         seed: seed of the simulator's generator; the same seed gives the same episodes.
+        teacher: a scripted controller of :data:`envs.heuristics.SCRIPTED` (``"reference"``)
+            whose command in each state the env writes at :data:`TEACHER_KEY`, for training
+            with an imitation term (``train.teacher``); its own state is not checkpointed, so a
+            resumed run's teacher starts its sub-envs' current episodes over. ``None``: no label.
         **options: simulator options (``max_steps``, ``features``, ``n_rays``, ``reward={...}``,
             ...; see :class:`envs.scenario.ScenarioConfig`). Unknown options raise ``ValueError``.
 
@@ -55,13 +63,17 @@ class CorridorFormationEnv(EnvBase):
         corridor: str | Corridor = "narrowing",
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        teacher: str | None = None,
         **options,
     ) -> None:
+        if teacher is not None and teacher not in SCRIPTED:
+            raise ValueError(f"teacher must be one of {sorted(SCRIPTED)} or None, got {teacher!r}")
         self.sim = CorridorFormationSim(
             num_envs, n_robots, formation, corridor, device=device, seed=seed, **options
         )
         super().__init__(batch_size=torch.Size([num_envs]), device=device)
         self.n_robots = n_robots
+        self.teacher = None if teacher is None else SCRIPTED[teacher]()
         self._make_specs()
 
     def _make_specs(self) -> None:
@@ -74,11 +86,15 @@ class CorridorFormationEnv(EnvBase):
             shape=agent_shape,
             device=dev,
         )
+        labels = {}
+        if self.teacher is not None:
+            labels[TEACHER_KEY[-1]] = Unbounded((*agent_shape, 2), device=dev)
         self.observation_spec = Composite(
             agents=Composite(
                 observation=Unbounded((*agent_shape, self.sim.obs_dim), device=dev),
                 position=Unbounded((*agent_shape, 2), device=dev),
                 info=info,
+                **labels,
                 shape=agent_shape,
                 device=dev,
             ),
@@ -124,6 +140,8 @@ class CorridorFormationEnv(EnvBase):
         }
         if reward is not None:
             out["reward"] = reward.unsqueeze(-1)
+        if self.teacher is not None:
+            out[TEACHER_KEY[-1]] = self.teacher(sim)
         return self._td(out, agent_batch)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

@@ -48,9 +48,9 @@ from omegaconf import DictConfig, OmegaConf
 from afor_trl.conditions import Condition
 from afor_trl.config import MAX_ROBOTS, MAX_SEED, ConfigError, config_dir
 from afor_trl.evaluation import (
+    EVAL_SPLITS,
     METHODS,
     SCRIPTED,
-    SPLITS,
     USER,
     Method,
     evaluate_cell,
@@ -139,7 +139,7 @@ class EvaluateConfig:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if not 0 <= self.seed < MAX_SEED:
             raise ValueError(f"seed must be in [0, {MAX_SEED}), got {self.seed}")
-        if self.split not in SPLITS or self.split == "train":
+        if self.split not in EVAL_SPLITS:
             raise ValueError(f"split must be validation or test, got {self.split!r}")
         if not self.deltas or any(not (d > 0 and math.isfinite(d)) for d in self.deltas):
             raise ValueError(f"deltas must be positive distances (m), got {list(self.deltas)}")

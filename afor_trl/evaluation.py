@@ -57,7 +57,7 @@ from afor_trl.files import (
 from afor_trl.metrics import CFI_DELTAS, Episodes, bootstrap_ci, collect_episodes, episode_scores
 from afor_trl.modules import make_afor_actor_critic
 from envs import CORRIDORS, Corridor, formation_offsets
-from envs.heuristics import Greedy, LeaderFollower, Reference
+from envs.heuristics import SCRIPTED
 
 __all__ = [
     "LEARNED",
@@ -65,6 +65,7 @@ __all__ = [
     "SCRIPTED",
     "SEEDINGS",
     "HELD_OUT_SHAPES",
+    "EVAL_SPLITS",
     "SPLITS",
     "TEST_PRESETS",
     "Method",
@@ -86,7 +87,10 @@ __all__ = [
 ]
 
 # Offsets of the splits' seed blocks; validation keeps the offset that evaluations always used.
-SPLITS = {"train": 0, "validation": 1_000_003, "test": 2_000_003}
+# train: the training envs' episodes; teacher: those the teacher drives before PPO
+# (train.teacher_frames); validation selects the checkpoint, test scores it.
+SPLITS = {"train": 0, "validation": 1_000_003, "test": 2_000_003, "teacher": 3_000_003}
+EVAL_SPLITS = ("validation", "test")  # the splits a policy is scored on
 TASK_STRIDE = 10_000_000  # > the largest offset + MAX_SEED: task blocks do not overlap
 TEST_PRESETS = ("narrowing", "bridge", "curved")
 USER = "user"  # the test cell of user_corridor()
@@ -95,10 +99,6 @@ USER = "user"  # the test cell of user_corridor()
 # index (and a run's test seeds) whatever is added here.
 HELD_OUT_SHAPES = ("zigzag",)
 LEARNED = ("afor", "bl", "dgnn")
-# Scripted controllers (envs.heuristics): L&F, the paper's baseline; greedy, a reference for
-# the braking layer (every robot straight to its waypoint, no formation); and reference, the
-# ceiling of formation keeping (the centreline and the template scaled to the usable width).
-SCRIPTED = {"lf": LeaderFollower, "greedy": Greedy, "reference": Reference}
 METHODS = (*LEARNED, *SCRIPTED)
 # shared: a cell's episodes depend on its corridor and team size only, so that every method,
 # formation and training seed meets the same corridors (comparisons); run: cell k of a list
@@ -156,6 +156,7 @@ def make_env(
     formation: str | None = None,
     n_robots: int | None = None,
     corridor: str | Corridor | None = None,
+    teacher: str | None = None,
 ) -> CorridorFormationEnv:
     """The env of ``config`` (its simulator options and reward) for one task, with
     ``num_envs`` sub-envs seeded with ``seed``. ``formation``, ``n_robots`` and ``corridor``
@@ -163,7 +164,8 @@ def make_env(
     draws from the config's distribution when the run trained on ``random``, else from the
     simulator's default one. ``corridor`` may also be ``"user"`` (:func:`user_corridor`),
     ``"file"`` (the config's corridor file) or a corridor file's path, and ``formation`` a
-    formation file's path (:mod:`afor_trl.files`)."""
+    formation file's path (:mod:`afor_trl.files`). ``teacher`` labels each state with a
+    scripted controller's command (:class:`~afor_trl.env.CorridorFormationEnv`)."""
     corridor = config.corridor.name if corridor is None else corridor
     params = None
     if corridor == "random":
@@ -181,6 +183,7 @@ def make_env(
         corridor=corridor,
         device=config.device,
         seed=seed,
+        teacher=teacher,
         corridor_params=params,
         reward=dataclasses.asdict(config.algo.reward),
         **config.env.options(),

@@ -64,11 +64,11 @@ from afor_trl.config import (
 )
 from afor_trl.evaluate import run_tool
 from afor_trl.evaluation import (
+    EVAL_SPLITS,
     LEARNED,
     METHODS,
     SCRIPTED,
     SEEDINGS,
-    SPLITS,
     USER,
     Method,
     evaluate_cell,
@@ -176,7 +176,7 @@ class ExperimentsConfig:
             raise ValueError(f"source must be checkpoints or train, got {self.source!r}")
         if self.seeding not in SEEDINGS:
             raise ValueError(f"seeding must be one of {SEEDINGS}, got {self.seeding!r}")
-        if self.split not in SPLITS or self.split == "train":
+        if self.split not in EVAL_SPLITS:
             raise ValueError(f"split must be validation or test, got {self.split!r}")
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")

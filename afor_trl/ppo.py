@@ -21,6 +21,8 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from afor_trl.config import Schedule, TrainConfig
+from afor_trl.env import TEACHER_KEY
+from afor_trl.imitation import imitation_loss
 from afor_trl.modules import shared_trunk_of, single_pass_loss_networks
 
 __all__ = [
@@ -39,13 +41,15 @@ __all__ = [
     "ppo_update",
 ]
 
-# The terms ClipPPOLoss returns apart (each already weighted by its coefficient).
-LOSS_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
-# ClipPPOLoss outputs → metric names of afor_trl.run_log.METRICS.
+# The terms ClipPPOLoss returns apart and the imitation term ppo_update adds (each already
+# weighted by its coefficient; the imitation term is 0 without a teacher).
+LOSS_TERMS = ("loss_objective", "loss_critic", "loss_entropy", "loss_imitation")
+# Loss outputs → metric names of afor_trl.run_log.METRICS.
 LOSS_METRICS = {
     "loss_objective": "loss/objective",
     "loss_critic": "loss/critic",
     "loss_entropy": "loss/entropy",
+    "loss_imitation": "loss/imitation",
     "entropy": "policy/entropy",
     "kl_approx": "policy/kl_approx",
     "clip_fraction": "policy/clip_fraction",
@@ -145,18 +149,18 @@ def optimizer_step(
     optimizer: torch.optim.Optimizer,
     max_grad_norm: float,
 ) -> torch.Tensor:
-    """One step on the sum of a minibatch's PPO losses (:data:`LOSS_TERMS`), with the gradient
-    clipped to ``max_grad_norm``; returns the norm before clipping. Given several minibatches'
-    losses (one per task of a run), it steps on the mean of their sums."""
+    """One step on the sum of a minibatch's PPO losses (the :data:`LOSS_TERMS` it holds), with
+    the gradient clipped to ``max_grad_norm``; returns the norm before clipping. Given several
+    minibatches' losses (one per task of a run), it steps on the mean of their sums."""
     if isinstance(loss_td, TensorDictBase):
-        sum(loss_td[key] for key in LOSS_TERMS).backward()
+        _total(loss_td).backward()
     else:
-        (sum(sum(td[key] for key in LOSS_TERMS) for td in loss_td) / len(loss_td)).backward()
+        (sum(_total(td) for td in loss_td) / len(loss_td)).backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
     if not torch.isfinite(grad_norm):  # a non-finite loss gives a non-finite gradient too
         optimizer.zero_grad()
         terms = [loss_td] if isinstance(loss_td, TensorDictBase) else list(loss_td)
-        bad = sorted({k for td in terms for k in LOSS_TERMS if not torch.isfinite(td[k]).all()})
+        bad = sorted({k for td in terms for k in _terms(td) if not torch.isfinite(td[k]).all()})
         raise TrainingDiverged(
             f"the gradient norm is {grad_norm.item()}"
             + (f" (non-finite {', '.join(bad)})" if bad else "")
@@ -165,6 +169,16 @@ def optimizer_step(
     optimizer.step()
     optimizer.zero_grad()
     return grad_norm
+
+
+def _terms(loss_td: TensorDictBase) -> list[str]:
+    """The :data:`LOSS_TERMS` of ``loss_td`` (ClipPPOLoss's own output lacks the imitation
+    term, which :func:`ppo_update` adds)."""
+    return [key for key in LOSS_TERMS if key in loss_td.keys()]
+
+
+def _total(loss_td: TensorDictBase) -> torch.Tensor:
+    return sum(loss_td[key] for key in _terms(loss_td))
 
 
 def expand_done_to_agents(batch: TensorDictBase, n_robots: int) -> None:
@@ -198,6 +212,7 @@ def loss_inputs(batch: TensorDictBase, loss_module: ClipPPOLoss) -> TensorDictBa
         keys.sample_log_prob,
         keys.advantage,
         keys.value_target,
+        TEACHER_KEY,  # where the env labels its states (train.teacher)
     ]
     if loss_module.clip_value is not None:  # the clipped value loss reads the rollout's values
         wanted.append(keys.value)
@@ -218,12 +233,14 @@ def ppo_update(
     loss_module: ClipPPOLoss,
     optimizer: torch.optim.Optimizer,
     tc: TrainConfig,
+    teacher: tuple[float, float] | None = None,
 ) -> TensorDictBase:
     """``tc.epochs`` epochs of ``tc.frames_per_batch // tc.minibatch_size`` minibatch steps,
     each on the mean of the losses of one minibatch per task (``replay_buffers``, one per task,
     filled with :func:`loss_inputs`). With ``tc.target_kl``, the epochs stop before a step
     whose minibatches' mean :func:`approx_kl` exceeds ``1.5 × target_kl`` (never before the
-    first step), as Stable-Baselines3 does.
+    first step), as Stable-Baselines3 does. ``teacher``: ``(weight, v_max)`` adds ``weight ×``
+    :func:`imitation_loss` to every step's loss (``loss_imitation``; 0 without).
 
     Returns:
         the logs of the steps taken, ``[updates]``: :data:`LOSS_METRICS`' entries (with several
@@ -234,12 +251,20 @@ def ppo_update(
     """
     minibatches = tc.frames_per_batch // tc.minibatch_size
     kl_stop = math.inf if tc.target_kl is None else 1.5 * tc.target_kl
+    weight, v_max = teacher if teacher is not None else (0.0, 1.0)
     logs = []
     for _ in range(tc.epochs):
         for _ in range(minibatches):
-            loss_tds = [loss_module(rb.sample()) for rb in replay_buffers]
+            samples = [rb.sample() for rb in replay_buffers]
+            loss_tds = [loss_module(sample) for sample in samples]
             if logs and mean_over_tasks([approx_kl(td) for td in loss_tds]) > kl_stop:
                 return torch.stack(logs)
+            for td, sample in zip(loss_tds, samples, strict=True):
+                td["loss_imitation"] = (
+                    weight * imitation_loss(loss_module.actor_network, sample, v_max)
+                    if weight > 0
+                    else td["loss_objective"].new_zeros(())
+                )
             grad_norm = optimizer_step(
                 loss_tds[0] if len(loss_tds) == 1 else loss_tds,
                 loss_module,

@@ -38,6 +38,7 @@ METRICS = (
     "loss/objective",
     "loss/critic",
     "loss/entropy",
+    "loss/imitation",  # train.teacher's term, weighted (0 without a teacher)
     "policy/entropy",
     "policy/kl_approx",
     "policy/clip_fraction",

@@ -36,6 +36,7 @@ from envs import (
     RewardConfig,
     formation_offsets,
 )
+from envs.heuristics import SCRIPTED
 from envs.scenario import SAFETY_LAYERS, ScenarioConfig
 
 __all__ = [
@@ -372,8 +373,38 @@ class TrainConfig:
     curriculum_start: float
     curriculum_step: float
     curriculum_threshold: float
+    # Imitation of a scripted controller (envs.heuristics.SCRIPTED, "reference"): each training
+    # state is labelled with its command, and every PPO step adds teacher_coef times the mean
+    # squared difference of the policy's deterministic action from it, in units of v_max
+    # (afor_trl.ppo.imitation_loss); the weight falls linearly to 0 over the first
+    # teacher_until of the run (a fraction in (0, 1]; null: constant). null: PPO alone.
+    # teacher_frames > 0: before PPO, the actor is fitted to the teacher's commands over that
+    # many team-steps the teacher drives (executed as the policy is), for teacher_epochs epochs.
+    teacher: str | None
+    teacher_coef: float
+    teacher_until: float | None
+    teacher_frames: int
+    teacher_epochs: int
 
     def __post_init__(self) -> None:
+        if self.teacher is not None and self.teacher not in SCRIPTED:
+            raise ValueError(
+                f"teacher must be one of {sorted(SCRIPTED)} or null, got {self.teacher!r}"
+            )
+        if not (math.isfinite(self.teacher_coef) and self.teacher_coef >= 0):
+            raise ValueError(
+                f"teacher_coef must be a finite number >= 0, got {self.teacher_coef!r}"
+            )
+        if self.teacher_until is not None and not 0 < self.teacher_until <= 1:
+            raise ValueError(f"teacher_until must be in (0, 1] or null, got {self.teacher_until!r}")
+        if not (isinstance(self.teacher_frames, int) and self.teacher_frames >= 0):
+            raise ValueError(f"teacher_frames must be an integer >= 0, got {self.teacher_frames!r}")
+        if self.teacher_frames and self.teacher is None:
+            raise ValueError(
+                f"teacher_frames={self.teacher_frames} needs a teacher to drive them "
+                f"(train.teacher, one of {sorted(SCRIPTED)})"
+            )
+        _positive(self.teacher_epochs, "teacher_epochs")
         for name in (
             "total_frames",
             "frames_per_batch",

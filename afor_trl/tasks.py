@@ -76,6 +76,7 @@ def make_tasks(config: Config) -> list[Task]:
                     split_seed("train", config.seed, k),
                     formation=formation,
                     n_robots=n,
+                    teacher=tc.teacher if tc.teacher_coef > 0 else None,
                 ),
                 eval_env=make_env(
                     executed,

@@ -53,6 +53,7 @@ from afor_trl.checkpoint import (
 )
 from afor_trl.config import RESUME_AUTO, Config, ConfigError, TrainConfig, config_dir, validate
 from afor_trl.evaluation import evaluate, make_env, policy_method, run_test_cells
+from afor_trl.imitation import clone_teacher, teacher_rollouts, teacher_weight
 from afor_trl.interrupts import Interrupted, InterruptFlag
 from afor_trl.modules import make_afor_actor_critic
 from afor_trl.ppo import (
@@ -193,6 +194,8 @@ def _train(
     # Policy and critic: the AFOR hierarchy (or DGNN's aggregation), one set for all robots of
     # every task (the modules do not depend on the team size).
     actor, critic = make_afor_actor_critic(env, **dataclasses.asdict(config.model), device=device)
+    if checkpoint is None and tc.teacher_frames:  # a fresh run starts from the teacher's commands
+        clone_teacher(actor, teacher_rollouts(config), tc, env.sim.cfg.v_max)
 
     # Loss: clipped PPO over every robot, GAE per robot; Adam over actor and critic.
     loss_module = make_loss_module(actor, critic, tc)
@@ -228,7 +231,13 @@ def _train(
             fill_replay_buffers(tasks, batches, loss_module)
             lr = scheduler.get_last_lr()[0]
             try:
-                losses = ppo_update([t.replay_buffer for t in tasks], loss_module, optimizer, tc)
+                losses = ppo_update(
+                    [t.replay_buffer for t in tasks],
+                    loss_module,
+                    optimizer,
+                    tc,
+                    teacher=(teacher_weight(tc, run.iteration), env.sim.cfg.v_max),
+                )
             except TrainingDiverged as err:
                 raise stopped_diverged(err, run.iteration + 1, checkpoint_path) from None
             scheduler.step()

@@ -149,7 +149,10 @@ class Reference:
     clipped to ``v_max``.
 
     It keeps the state of the virtual centroid between calls, reset in every sub-env whose
-    step counter is 0 (a fresh episode); with a new sim it starts over.
+    step counter is 0 (a fresh episode); with a new sim it starts over. A second call within
+    one step of a sub-env (its step counter unchanged) returns that step's command again and
+    leaves the centroid where it is, so that a caller may ask twice (a teacher labelling both
+    an env's step and the partial reset after it).
 
     Args:
         cruise: the centroid's cruise speed, a fraction of ``v_max`` in (0, 1].
@@ -194,7 +197,8 @@ class Reference:
         if not (isinstance(self.passes, int) and self.passes >= 1):
             raise ValueError(f"passes must be an integer >= 1, got {self.passes!r}")
         self._sim: CorridorFormationSim | None = None
-        self._sigma = self._speed = self._target = torch.zeros(0)
+        self._sigma = self._speed = self._target = self._action = torch.zeros(0)
+        self._steps = torch.zeros(0, dtype=torch.long)
 
     # ---------------------------------------------------------------------------------------
     # the path and its widths
@@ -357,6 +361,33 @@ class Reference:
         beta = (1 - (path[1][:, -1] - sigma) / self.blend).clamp(0, 1)[:, None, None]
         return slot + beta * (sim.goal - slot)
 
+    def pace(
+        self,
+        sim: CorridorFormationSim,
+        sigma: Tensor,
+        now: Tensor,
+        path: tuple[Tensor, Tensor, Tensor],
+        speed: Tensor,
+    ) -> Tensor:
+        """``[B]`` the centroid's speed for this step, from ``speed`` ``[B]`` at arc length
+        ``sigma`` with the robots' targets ``now``: the cruise speed (lower while a robot lags
+        its target), the pace at which the fastest slot moves no faster than ``slot_speed``,
+        ``speed`` plus one step of ``accel``, and the speed that still stops at the goal."""
+        cfg = sim.cfg
+        end = path[1][:, -1]
+        lag = (now - sim.pos).norm(dim=-1).amax(-1)
+        slow = (1 - (lag - self.lag_tolerance) / self.lag_range).clamp(self.min_speed, 1.0)
+        # How fast the fastest target moves per metre of the centroid's travel.
+        rate = (self.targets(sim, sigma + _PROBE, path) - now).norm(dim=-1).amax(-1) / _PROBE
+        return torch.stack(
+            [
+                self.cruise * cfg.v_max * slow,
+                self.slot_speed * cfg.v_max / rate.clamp_min(1e-6),
+                speed + self.accel * cfg.dt,
+                (2 * self.accel * (end - sigma).clamp_min(0)).sqrt(),
+            ]
+        ).amin(0)
+
     # ---------------------------------------------------------------------------------------
 
     def __call__(self, sim: CorridorFormationSim) -> Tensor:
@@ -366,7 +397,12 @@ class Reference:
             self._sigma = torch.zeros(sim.num_envs, device=sim.device)
             self._speed = torch.zeros_like(self._sigma)
             self._target = torch.zeros_like(sim.pos)
+            self._action = torch.zeros_like(sim.pos)
+            self._steps = torch.full_like(sim.steps, -1)
         fresh = sim.steps == 0
+        # Sub-envs already commanded at this step keep that command and their centroid.
+        again = (sim.steps == self._steps) & ~fresh
+        sigma0, speed0, target0, action0 = self._sigma, self._speed, self._target, self._action
         sigma = self._sigma.masked_fill(fresh, 0.0)
         speed = self._speed.masked_fill(fresh, 0.0)
         path = self.path(sim)
@@ -374,20 +410,83 @@ class Reference:
         now = self._target  # the last call's targets, where the episode goes on
         if bool(fresh.any()):
             now = torch.where(fresh[:, None, None], self.targets(sim, sigma, path), now)
-        lag = (now - sim.pos).norm(dim=-1).amax(-1)
-        slow = (1 - (lag - self.lag_tolerance) / self.lag_range).clamp(self.min_speed, 1.0)
-        # How fast the fastest target moves per metre of the centroid's travel.
-        rate = (self.targets(sim, sigma + _PROBE, path) - now).norm(dim=-1).amax(-1) / _PROBE
-        speed = torch.stack(
-            [
-                self.cruise * cfg.v_max * slow,
-                self.slot_speed * cfg.v_max / rate.clamp_min(1e-6),
-                speed + self.accel * cfg.dt,
-                (2 * self.accel * (end - sigma).clamp_min(0)).sqrt(),
-            ]
-        ).amin(0)
+        speed = self.pace(sim, sigma, now, path, speed)
         sigma = torch.minimum(sigma + speed * cfg.dt, end)
         nxt = self.targets(sim, sigma, path)
-        self._sigma, self._speed, self._target = sigma, speed, nxt
-        action = (nxt - now) / cfg.dt + self.gain * (nxt - sim.pos)
-        return _clip(action, cfg.v_max)
+        action = _clip((nxt - now) / cfg.dt + self.gain * (nxt - sim.pos), cfg.v_max)
+        if bool(again.any()):
+            keep = again[:, None, None]
+            sigma, speed = sigma.where(~again, sigma0), speed.where(~again, speed0)
+            nxt, action = nxt.where(~keep, target0), action.where(~keep, action0)
+        self._sigma, self._speed, self._target, self._action = sigma, speed, nxt, action
+        self._steps = sim.steps.clone()
+        return action
+
+
+@dataclass
+class FeedbackReference(Reference):
+    """The reference as a feedback law of the current state: no state of its own, so that its
+    command in any state, one a learner visits included, is a function of that state (a
+    teacher for ``train.teacher``).
+
+    Where :class:`Reference` runs a virtual centroid along the centreline, this one takes the
+    team's own centroid, projected on the same path (the start centre, the centreline, the
+    goal centre), as the arc length ``σ`` of its slots, and the team's mean speed along the
+    path as the speed it builds on: ``σ`` advances per step by ``min(cruise · v_max · slow,
+    slot_speed · v_max / rate, max(v, min_speed · cruise · v_max) + accel · dt,
+    √(2 · accel · (end − σ))) · dt``, ``v`` that speed (a stopped team is still led on),
+    ``slow`` and ``rate`` as :class:`Reference` has them (the largest distance of a robot
+    to its slot, the slots' pace per metre). A robot's command is the step's change of its
+    target per ``dt`` plus ``gain`` times its distance to the new target, clipped to ``v_max``.
+    ``min_speed`` defaults to half the cruise speed: with the braking layer holding a team
+    back, a lower floor leaves it standing (wedge of 9 on random corridors: SR 62 % at 0.1,
+    96 % at 0.5).
+    """
+
+    min_speed: float = 0.5
+
+    def __call__(self, sim: CorridorFormationSim) -> Tensor:
+        cfg = sim.cfg
+        path = self.path(sim)
+        vertices, arc, _ = path
+        end = arc[:, -1]
+        sigma = self.project(path, sim.pos.mean(1)).clamp(min=0.0).minimum(end)
+        now = self.targets(sim, sigma, path)
+        _, tangent = self.point_at(path, sigma[:, None])
+        along = (sim.vel.mean(1) * tangent[:, 0]).sum(-1)
+        floor = self.min_speed * self.cruise * cfg.v_max  # a stopped team is led on
+        speed = self.pace(sim, sigma, now, path, along.clamp_min(floor))
+        nxt = self.targets(sim, torch.minimum(sigma + speed * cfg.dt, end), path)
+        return _clip((nxt - now) / cfg.dt + self.gain * (nxt - sim.pos), cfg.v_max)
+
+    @staticmethod
+    def project(path: tuple[Tensor, Tensor, Tensor], point: Tensor) -> Tensor:
+        """``[B]`` the arc length of the path point nearest to ``point`` ``[B, 2]`` (on the
+        first and last segments, before the start or past the goal too)."""
+        vertices, arc, _ = path
+        a, b = vertices[:, :-1], vertices[:, 1:]  # [B, K+1, 2] segments
+        ab = b - a
+        length2 = (ab * ab).sum(-1).clamp_min(1e-12)
+        t = ((point[:, None] - a) * ab).sum(-1) / length2  # [B, K+1]
+        last = t.shape[1] - 1
+        lo = torch.zeros_like(t)
+        lo[:, 0] = -torch.inf  # before the start, on the first segment's line
+        hi = torch.ones_like(t)
+        hi[:, last] = torch.inf  # past the goal, on the last segment's
+        t = torch.maximum(torch.minimum(t, hi), lo)
+        nearest = a + t[..., None] * ab
+        k = (nearest - point[:, None]).norm(dim=-1).argmin(-1, keepdim=True)  # [B, 1]
+        seg = length2.sqrt()
+        return (arc.gather(1, k) + t.gather(1, k) * seg.gather(1, k)).squeeze(1)
+
+
+# The scripted controllers by name (algo=<name> in evaluation, train.teacher in training): L&F,
+# the paper's baseline; greedy, a reference for the braking layer (every robot straight to its
+# waypoint, no formation); and reference, the ceiling of formation keeping (the centreline and
+# the template scaled to the usable width).
+SCRIPTED = {
+    "lf": LeaderFollower,
+    "greedy": Greedy,
+    "reference": Reference,
+    "feedback": FeedbackReference,
+}

@@ -148,6 +148,7 @@ def test_split_seeds_never_overlap():
     assert not seeds["train"] & seeds["validation"]
     assert not seeds["train"] & seeds["test"]
     assert not seeds["validation"] & seeds["test"]
+    assert not seeds["teacher"] & (seeds["train"] | seeds["validation"] | seeds["test"])
     # The blocks: [offset, offset + MAX_SEED) per task, TASK_STRIDE apart.
     assert max(SPLITS.values()) + MAX_SEED <= TASK_STRIDE
     assert split_seed("train", 7) == 7 and split_seed("validation", 7) == 1_000_010
@@ -424,6 +425,7 @@ REPO = Path(__file__).resolve().parent.parent
         ("no_layer", "none", "none", {"circle", "wedge", "line"}),
         ("default", "none", "brake", {"circle", "wedge", "line"}),
         ("paper", "none", "none", {"circle", "wedge"}),  # the line is not trained yet
+        ("teacher", "none", "brake", {"wedge"}),  # train=teacher
     ],
 )
 def test_the_shipped_policies_load_and_act(folder, safety, executed, formations):

@@ -11,7 +11,7 @@ from afor_trl.evaluation import evaluate_cell, scripted_method, user_corridor
 from afor_trl.metrics import shape_integrity
 from envs import Corridor, CorridorFormationSim
 from envs.formations import slots_at
-from envs.heuristics import LeaderFollower, Reference
+from envs.heuristics import FeedbackReference, LeaderFollower, Reference
 from envs.rewards import wall_margin
 
 
@@ -179,3 +179,51 @@ def test_reference_checks_its_gains():
         Reference(cruise=0.0)
     with pytest.raises(ValueError, match="narrow_slope"):
         Reference(narrow_slope=-1.0)
+
+
+# The feedback reference: the same slots, led by the team's own centroid
+
+
+def test_feedback_reference_is_a_function_of_the_state():
+    """Its command in a state depends on that state only: a fresh instance, asked in the
+    middle of an episode it never saw, commands what one that drove it all along does, and
+    asking twice changes nothing."""
+    sim = CorridorFormationSim(4, 5, "wedge", "random", safety="brake", seed=4)
+    driver = FeedbackReference()
+    for step in range(60):
+        action = driver(sim)
+        torch.testing.assert_close(driver(sim), action, rtol=0, atol=0)
+        if step % 20 == 19:
+            torch.testing.assert_close(FeedbackReference()(sim), action, rtol=0, atol=0)
+        sim.step(action)
+
+
+def test_feedback_reference_projects_points_on_the_path_to_their_arc_length():
+    sim = CorridorFormationSim(2, 3, "wedge", "curved", seed=0)
+    path = Reference.path(sim)
+    vertices, arc, _ = path
+    sigma = torch.stack([arc[:, -1] * f for f in (0.1, 0.37, 0.8)], 1)  # [B, 3]
+    points, tangents = Reference().point_at(path, sigma)
+    for k in range(3):
+        torch.testing.assert_close(
+            FeedbackReference.project(path, points[:, k]), sigma[:, k], atol=1e-4, rtol=0
+        )
+        # A point 5 cm beside the path, across its (smoothly turning) direction, projects to
+        # about the same arc length (within 1 cm: the segments' own normals differ slightly).
+        beside = points[:, k] + 0.05 * torch.stack([tangents[:, k, 1], -tangents[:, k, 0]], -1)
+        torch.testing.assert_close(
+            FeedbackReference.project(path, beside), sigma[:, k], atol=1e-2, rtol=0
+        )
+    # Before the start, on the first segment's line: a negative arc length.
+    start_dir = vertices[:, 1] - vertices[:, 0]
+    before = vertices[:, 0] - 0.2 * start_dir / start_dir.norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(
+        FeedbackReference.project(path, before), torch.full((2,), -0.2), atol=1e-4, rtol=0
+    )
+
+
+@pytest.mark.parametrize("formation", ["wedge", "line"])
+def test_feedback_reference_solves_narrowing_with_the_reference_s_formation(formation):
+    feedback, ref = scripted_row("feedback", formation), scripted_row("reference", formation)
+    assert feedback["sr"] == 100.0
+    assert feedback["cfi"]["0.5"] > ref["cfi"]["0.5"] - 3

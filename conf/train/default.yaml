@@ -56,3 +56,14 @@ curriculum: success
 curriculum_start: 0.0
 curriculum_step: 0.1
 curriculum_threshold: 0.6
+# Imitation of a scripted controller (reference | greedy | lf; null: PPO alone): every PPO step
+# adds teacher_coef × the mean squared gap, in units of v_max, between the policy's deterministic
+# action and the teacher's command in the same state, a weight falling linearly to 0 over the
+# first teacher_until of the run (null: constant).
+# teacher_frames > 0: before PPO, the actor is fitted to the teacher's commands (teacher_epochs
+# epochs) over that many team-steps driven by the teacher, executed as the policy is.
+teacher: null
+teacher_coef: 1.0
+teacher_until: null
+teacher_frames: 0
+teacher_epochs: 10
