@@ -448,8 +448,7 @@ class FeedbackReference(Reference):
     def __call__(self, sim: CorridorFormationSim) -> Tensor:
         cfg = sim.cfg
         path = self.path(sim)
-        vertices, arc, _ = path
-        end = arc[:, -1]
+        end = path[1][:, -1]
         sigma = self.project(path, sim.pos.mean(1)).clamp(min=0.0).minimum(end)
         now = self.targets(sim, sigma, path)
         _, tangent = self.point_at(path, sigma[:, None])
