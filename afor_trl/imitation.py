@@ -5,7 +5,7 @@ learns from the labels in two ways, both optional and both on the training split
 - **cloning before PPO** (``train.teacher_frames`` > 0): the teacher drives episodes of every
   task, executed as the policy will be (:meth:`~afor_trl.config.Config.executed`: with the
   braking layer of the default recipe), on seeds of their own (the ``teacher`` split), and
-  the actor's deterministic action is fitted to its commands for ``train.teacher_epochs``
+  the actor is fitted to its commands by maximum likelihood for ``train.teacher_epochs``
   epochs (:func:`clone_teacher`);
 - **an imitation term during PPO** (``train.teacher_coef`` > 0): the training envs label the
   states the policy itself visits, and every PPO step adds the weighted
@@ -36,17 +36,32 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-def imitation_loss(actor: nn.Module, minibatch: TensorDictBase, v_max: float) -> torch.Tensor:
-    """The mean over robots and steps of ``‖(ā − a*) / v_max‖²``: ``ā`` the deterministic
-    action of ``actor`` (a probabilistic actor, as the loss module holds it) on
-    ``minibatch``'s observations, ``a*`` the teacher's command at :data:`TEACHER_KEY`."""
+def _teacher_dist(actor: nn.Module, minibatch: TensorDictBase):
+    """``actor``'s action distribution on ``minibatch``'s observations and the teacher's
+    command at :data:`TEACHER_KEY`."""
     if TEACHER_KEY not in minibatch.keys(include_nested=True):
         raise KeyError(
             f"the minibatch holds no {TEACHER_KEY}: build the training env with a teacher "
             "(train.teacher) to train with an imitation term"
         )
-    action = actor.get_dist(minibatch.copy()).deterministic_sample
-    return ((action - minibatch.get(TEACHER_KEY)) / v_max).pow(2).sum(-1).mean()
+    return actor.get_dist(minibatch.copy()), minibatch.get(TEACHER_KEY)
+
+
+def _squared_gap(action: torch.Tensor, target: torch.Tensor, v_max: float) -> torch.Tensor:
+    return ((action - target) / v_max).pow(2).sum(-1).mean()
+
+
+def _nll(dist, target: torch.Tensor, v_max: float) -> torch.Tensor:
+    bound = (1 - 1e-3) * v_max
+    return -dist.log_prob(target.clamp(-bound, bound)).mean()
+
+
+def imitation_loss(actor: nn.Module, minibatch: TensorDictBase, v_max: float) -> torch.Tensor:
+    """The mean over robots and steps of ``‖(ā − a*) / v_max‖²``: ``ā`` the deterministic
+    action of ``actor`` (a probabilistic actor, as the loss module holds it) on
+    ``minibatch``'s observations, ``a*`` the teacher's command at :data:`TEACHER_KEY`."""
+    dist, target = _teacher_dist(actor, minibatch)
+    return _squared_gap(dist.deterministic_sample, target, v_max)
 
 
 def teacher_nll(actor: nn.Module, minibatch: TensorDictBase, v_max: float) -> torch.Tensor:
@@ -54,11 +69,7 @@ def teacher_nll(actor: nn.Module, minibatch: TensorDictBase, v_max: float) -> to
     :data:`TEACHER_KEY` (kept 0.1 % inside the action box, where the TanhNormal's density is
     finite) under ``actor``'s distribution. Unlike :func:`imitation_loss` it fits the
     policy's spread too, so that a cloned policy explores around the teacher's commands."""
-    if TEACHER_KEY not in minibatch.keys(include_nested=True):
-        raise KeyError(f"the minibatch holds no {TEACHER_KEY} (train.teacher)")
-    bound = (1 - 1e-3) * v_max
-    target = minibatch.get(TEACHER_KEY).clamp(-bound, bound)
-    return -actor.get_dist(minibatch.copy()).log_prob(target).mean()
+    return _nll(*_teacher_dist(actor, minibatch), v_max)
 
 
 def teacher_weight(tc: TrainConfig, iteration: int) -> float:
@@ -109,7 +120,8 @@ def clone_teacher(
     :func:`teacher_rollouts`) by maximum likelihood (:func:`teacher_nll`): ``tc.teacher_epochs``
     epochs of Adam at ``tc.lr``, each step on the mean of one minibatch per task of
     ``tc.minibatch_size / len(data)`` team-steps, every frame once per epoch. Returns each
-    epoch's mean :func:`imitation_loss` (the deterministic action's squared gap)."""
+    epoch's mean :func:`imitation_loss` (the deterministic action's squared gap), of the
+    minibatches as each step met them."""
     optimizer = torch.optim.Adam(actor.parameters(), lr=tc.lr)
     size = max(1, tc.minibatch_size // len(data))
     steps = max(1, min(len(d) for d in data) // size)
@@ -121,12 +133,14 @@ def clone_teacher(
             batches = [
                 d[order[i * size : (i + 1) * size]] for d, order in zip(data, orders, strict=True)
             ]
-            loss = sum(teacher_nll(actor, b, v_max) for b in batches) / len(batches)
+            labelled = [_teacher_dist(actor, b) for b in batches]  # one forward each
+            loss = sum(_nll(dist, target, v_max) for dist, target in labelled) / len(batches)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             with torch.no_grad():
-                total += sum(imitation_loss(actor, b, v_max).item() for b in batches) / len(batches)
+                gaps = [_squared_gap(d.deterministic_sample, t, v_max) for d, t in labelled]
+                total += sum(gaps).item() / len(batches)
         losses.append(total / steps)
         log.info("teacher cloning, epoch %d: imitation loss %.4f", epoch + 1, losses[-1])
     return losses
