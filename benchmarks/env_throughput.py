@@ -8,6 +8,18 @@ steps, after a warm-up, with random actions drawn beforehand.
     python benchmarks/env_throughput.py                      # the full table
     python benchmarks/env_throughput.py --num-envs 1024 --n-robots 5 --repeats 9
     python benchmarks/env_throughput.py --safety brake --no-vmas   # with the braking layer
+    python benchmarks/env_throughput.py --layer-cost --threads 1  # what the braking layer costs
+
+``--layer-cost`` reports instead, per team (``--teams``, default a wedge of 5 and a line of 9)
+and ``--num-envs`` (default 1024), what the braking layer costs per ``CorridorFormationSim.step``
+on ``--corridor`` (default ``random``) corridors: the step with the layer over the step
+without it, two sims stepped in turn in one process (blocks A, B, A, B, ...; medians, the
+ratio also as the median of the block pairs' ratios, which is robust to a noisy machine), and
+where the time of each goes (``per component``: the step's parts, the layer split into finding
+the segments near each robot, ``WallTable.near``, and the rest). ``--commands diagonal``
+(default) commands every robot at 0.8 m/s along each axis (1 m/s once clipped: teams pile into
+walls and each other); ``random`` draws uniform commands in the action box; ``--reset-share``
+resets that share of the sub-envs between steps (untimed), as a rollout does.
 """
 
 from __future__ import annotations
@@ -116,6 +128,141 @@ def _measure(kind: str, num_envs: int, n_robots: int, args: dict, out) -> None:
     out.send((num_envs / sec, mem))
 
 
+# The parts of CorridorFormationSim.step (envs.scenario), timed by wrapping the sim's own
+# callables: (label, attribute of the sim). waypoints.advance is wrapped at module level.
+STEP_PARTS = (
+    ("command", "_command"),
+    ("braking layer", "_brake"),
+    ("drive", "_drive_velocity"),
+    ("dynamics", "_dynamics"),
+    ("rewards", "_compute_rewards"),
+    ("done", "_done"),
+)
+
+
+def _timed(fn, totals: dict, label: str):
+    def wrapper(*a, **k):
+        t0 = time.perf_counter()
+        out = fn(*a, **k)
+        totals[label] = totals.get(label, 0.0) + time.perf_counter() - t0
+        return out
+
+    return wrapper
+
+
+def _layer_cost(formation: str, n: int, num_envs: int, args: dict) -> None:
+    """The braking layer's cost report for one team and batch (module docstring)."""
+    sys.path.insert(0, str(ROOT))
+    import torch
+
+    import envs.scenario
+    from envs import CorridorFormationSim
+
+    torch.set_num_threads(args["threads"])
+    device = torch.device(args["device"])
+    gen = torch.Generator().manual_seed(0)
+    sims = {
+        safety: CorridorFormationSim(
+            num_envs, n, formation, args["corridor"], device, seed=0, safety=safety
+        )
+        for safety in ("none", "brake")
+    }
+    pool = 16
+    if args["commands"] == "diagonal":
+        acts = [torch.full((num_envs, n, 2), 0.8, device=device)] * pool
+    else:
+        acts = [(2 * torch.rand(num_envs, n, 2, generator=gen) - 1).to(device) for _ in range(pool)]
+    masks = [
+        torch.rand(num_envs, generator=gen).lt(args["reset_share"]).to(device) for _ in range(pool)
+    ]
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    clock = {"i": 0}
+
+    def block(sim, steps: int) -> float:
+        """Seconds per step over ``steps`` steps (resets between steps untimed)."""
+        total = 0.0
+        for _ in range(steps):
+            i = clock["i"] = clock["i"] + 1
+            if args["reset_share"] > 0:
+                sim.reset(masks[i % pool])
+            sync()
+            t0 = time.perf_counter()
+            sim.step(acts[i % pool])
+            sync()
+            total += time.perf_counter() - t0
+        return total / steps
+
+    for sim in sims.values():
+        block(sim, args["warmup"])
+    times: dict[str, list[float]] = {"none": [], "brake": []}
+    for _ in range(args["repeats"]):
+        for safety, sim in sims.items():
+            times[safety].append(block(sim, args["steps"]))
+    plain, brake = (statistics.median(times[k]) for k in ("none", "brake"))
+    pairs = statistics.median(b / a for a, b in zip(times["none"], times["brake"], strict=True))
+    print(
+        f"| {formation} | {n} | {num_envs} | {plain * 1e3:.2f} | {brake * 1e3:.2f} "
+        f"| {brake / plain:.2f}x | {pairs:.2f}x |",
+        flush=True,
+    )
+    # Per component: the same blocks with the step's parts wrapped (a few µs of overhead).
+    parts: dict[str, dict[str, float]] = {"none": {}, "brake": {}}
+    advance = envs.scenario.waypoints.advance
+    walls = sims["brake"]._walls
+    try:
+        for safety, sim in sims.items():
+            for label, attr in STEP_PARTS:
+                if getattr(sim, attr, None) is not None:
+                    setattr(sim, attr, _timed(getattr(sim, attr), parts[safety], label))
+        walls.near = _timed(walls.near, parts["brake"], "  of which: near segments")
+        steps = {"none": 0, "brake": 0}
+        for _ in range(max(1, args["repeats"] // 2)):
+            for safety, sim in sims.items():
+                envs.scenario.waypoints.advance = _timed(advance, parts[safety], "waypoints")
+                t = block(sim, args["steps"])
+                parts[safety]["step (total)"] = parts[safety].get("step (total)", 0.0)
+                parts[safety]["step (total)"] += t * args["steps"]
+                steps[safety] += args["steps"]
+    finally:
+        envs.scenario.waypoints.advance = advance
+        for sim in sims.values():
+            for _, attr in STEP_PARTS:
+                sim.__dict__.pop(attr, None)
+        walls.__dict__.pop("near", None)
+    labels = [label for label, _ in STEP_PARTS] + ["waypoints"]
+    labels.insert(2, "  of which: near segments")
+    for label in [*labels, "step (total)"]:
+        cells = []
+        for safety in ("none", "brake"):
+            v = parts[safety].get(label)
+            cells.append("–" if v is None else f"{v / steps[safety] * 1e3:.3f}")
+        print(f"|   | {label} | | {cells[0]} | {cells[1]} | | |", flush=True)
+
+
+def layer_cost(a: argparse.Namespace) -> None:
+    import torch
+
+    args = vars(a)
+    print(
+        f"# braking layer cost  python {platform.python_version()}  torch {torch.__version__}  "
+        f"device {a.device}  threads {a.threads}  corridor {a.corridor}  commands {a.commands}  "
+        f"reset share {a.reset_share}  steps {a.steps}x{a.repeats} per sim, interleaved "
+        f"(median)"
+    )
+    print(
+        "| formation | n_robots | num_envs | step ms, no layer | step ms, with layer "
+        "| ratio of medians | median of block ratios |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    ctx = mp.get_context("spawn")
+    for team in a.teams:
+        formation, n = team.split(":")
+        for B in a.num_envs:
+            proc = ctx.Process(target=_layer_cost, args=(formation, int(n), B, args))
+            proc.start()
+            proc.join()
+
+
 def run(kind: str, num_envs: int, n_robots: int, args: dict) -> tuple[float, float]:
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
@@ -128,7 +275,9 @@ def run(kind: str, num_envs: int, n_robots: int, args: dict) -> tuple[float, flo
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--num-envs", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    p.add_argument(
+        "--num-envs", type=int, nargs="+", help="default: 1 64 1024 4096 (--layer-cost: 1024)"
+    )
     p.add_argument("--n-robots", type=int, nargs="+", default=[5, 9])
     p.add_argument("--steps", type=int, default=50, help="steps per timed block")
     p.add_argument("--repeats", type=int, default=7, help="timed blocks (the median is kept)")
@@ -137,7 +286,17 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--safety", default="none", choices=["none", "brake"], help="env.safety")
     p.add_argument("--no-vmas", action="store_true", help="skip VMAS even when installed")
+    p.add_argument("--layer-cost", action="store_true", help="the braking layer's cost report")
+    p.add_argument("--teams", nargs="+", default=["wedge:5", "line:9"], help="formation:n")
+    p.add_argument("--corridor", default="random", help="with --layer-cost")
+    p.add_argument("--commands", default="diagonal", choices=["diagonal", "random"])
+    p.add_argument("--reset-share", type=float, default=0.0, help="with --layer-cost")
     a = p.parse_args()
+    if a.layer_cost:
+        a.num_envs = a.num_envs or [1024]
+        layer_cost(a)
+        return
+    a.num_envs = a.num_envs or [1, 64, 1024, 4096]
     args = vars(a)
     try:
         import vmas  # noqa: F401

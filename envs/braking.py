@@ -3,6 +3,16 @@
 Each robot's command keeps its speed towards every teammate and every wall segment within what
 still lets it stop short of them, the rest of the command unchanged, so that robots slide along
 each other and along walls instead of pressing on (README: "The braking layer").
+
+Cost. The definition (:meth:`BrakingLayer.dense`) checks every robot against every teammate
+and every wall segment each round, ``[2, n + S, n, B]``; random corridors have 56 segments,
+most of them far away. A segment caps a command only when its cap is below the command's
+speed, and commands never speed up through the rounds, so only the segments within
+:meth:`BrakingLayer.reach` can bind (1.18 m at 1 m/s). The layer finds them from the
+distances the dynamics took in the last step (:meth:`envs.walls.WallTable.near`) and runs the
+rounds over that list of (segment, robot) pairs, with the definition's arithmetic: the same
+bits (``tests/test_braking.py``). ``python benchmarks/env_throughput.py --layer-cost`` reports
+what it costs beside the step (``results/env_throughput.md``).
 """
 
 from __future__ import annotations
@@ -46,12 +56,106 @@ class BrakingLayer:
         self.decel = 0.5 * a_max  # the braking curve's deceleration a
         self.max_dv = a_max * dt
         self.self_pair = self_pair
+        self._pairs: tuple | None = None  # _pair_tables' tables, for one [S, n, B] shape
 
     def __call__(
         self, command: Tensor, position: Tensor, velocity: Tensor, walls: WallTable
     ) -> Tensor:
         """``command`` ``[2, n, B]`` of robots at ``position`` moving at ``velocity`` (both
-        ``[2, n, B]``), capped; a fresh tensor where a cap binds."""
+        ``[2, n, B]``), capped; a fresh tensor where a cap binds.
+
+        Every teammate is checked, and of the wall segments those near enough to cap the
+        command (:meth:`WallTable.near`): commands never speed up through the rounds, and a
+        segment's cap is at least ``|command|`` beyond the reach of :meth:`reach`, so the
+        segments left out would never be the most exceeded. The rest is the arithmetic of
+        :meth:`dense` on the same numbers, ties going to the first constraint in its order
+        (teammates, then segments by index), so the two agree bit for bit
+        (``tests/test_braking.py``). Commands that require grad take :meth:`dense`."""
+        if torch.is_grad_enabled() and any(t.requires_grad for t in (command, position, velocity)):
+            return self.dense(command, position, velocity, walls)
+        n, B = position.shape[1:]
+        N = n * B
+        a, dt, r = self.decel, self.dt, self.radius
+        team_u, team_cap = self._team(position, velocity)  # [2, j, i, B], [j, i, B]
+        team_ux, team_uy = team_u.reshape(2, n, N).unbind(0)
+        team_cap = team_cap.reshape(n, N)
+        # The segments near each robot, as a list of (segment, robot) pairs in the dense
+        # layout's order (by segment, then robot): robot i·B + b, column s·B + b of the walls.
+        speed = dot(command, command).sqrt_()
+        near = walls.near(position, self.reach(speed))
+        pair = near.view(-1).nonzero().squeeze(1)
+        robot_of, column_of = self._pair_tables(near.shape, near.device)
+        robot, column = robot_of.index_select(0, pair), column_of.index_select(0, pair)
+        # Row by row: a 1-D index_select is several times cheaper than one across rows.
+        px, py = (x.index_select(0, robot) for x in position.reshape(2, N))
+        params = [x.index_select(0, column) for x in walls.params]
+        wx, wy = walls.vectors_to(params, px, py)  # [P] each
+        P = robot.numel()
+        if not P:  # no segment near: one that never binds stands in
+            robot = robot.new_zeros(1)
+            wx, wy = wx.new_ones(1), wy.new_zeros(1)
+        wall_d = (wx * wx).add_(wy * wy).sqrt_().clamp_(min=1e-9)
+        wall_gap = (wall_d - (r + self.margin)).clamp_(min=0)
+        wall_cap = torch.minimum(wall_gap.mul(2 * a).sqrt_(), wall_gap / dt)
+        if not P:
+            wall_cap.fill_(float("inf"))
+        wall_ux, wall_uy = wx.div_(wall_d), wy.div_(wall_d)
+        # Each pair's excess is ranked by one int64 key: the excess's bits (order-preserving
+        # for floats >= 0) above, the pair's place from the end below, so that a robot's
+        # largest key holds its largest excess and, of equal ones, the first segment's place.
+        count = wall_ux.shape[0]
+        place_from_end = torch.arange(count, 0, -1, device=robot.device)
+
+        c = command.reshape(2, N)
+        for _ in range(BRAKING_ROUNDS):
+            cx, cy = c.unbind(0)
+            team = (team_ux * cx).add_(team_uy * cy).sub_(team_cap).clamp_(min=0)  # [n, N]
+            team_worst, j = team.max(dim=0)  # the first of equal maxima
+            wall = (wall_ux * cx.index_select(0, robot)).add_(wall_uy * cy.index_select(0, robot))
+            wall.sub_(wall_cap).clamp_(min=0)
+            key = wall.view(torch.int32).long().bitwise_left_shift_(32).add_(place_from_end)
+            best = torch.zeros_like(j).scatter_reduce_(0, robot, key, "amax")  # [N]
+            wall_worst = best.bitwise_right_shift(32).int().view(torch.float32)
+            worst = torch.maximum(team_worst, wall_worst)
+            if not bool(worst.gt(0).any()):
+                break
+            # A segment wins only above every teammate (these come first in the order).
+            first = best.bitwise_and_(0xFFFFFFFF).neg_().add_(count).clamp_(0, count - 1)
+            by_wall = wall_worst > team_worst
+            along_x = torch.where(
+                by_wall, wall_ux.index_select(0, first), team_ux.gather(0, j[None])[0]
+            )
+            along_y = torch.where(
+                by_wall, wall_uy.index_select(0, first), team_uy.gather(0, j[None])[0]
+            )
+            c = torch.stack([cx - along_x * worst, cy - along_y * worst])
+        return c.view(2, n, B)
+
+    def _pair_tables(self, shape: torch.Size, device: torch.device) -> tuple[Tensor, Tensor]:
+        """For each place ``s·n·B + i·B + b`` of an ``[S, n, B]`` table: its robot ``i·B + b``
+        and its column ``s·B + b`` of :attr:`WallTable.params` (kept per shape)."""
+        if self._pairs is None or self._pairs[0] != (shape, device):
+            S, n, B = shape
+            s, i, b = torch.meshgrid(
+                *(torch.arange(k, device=device) for k in shape), indexing="ij"
+            )
+            self._pairs = ((shape, device), (i * B + b).flatten(), (s * B + b).flatten())
+        return self._pairs[1], self._pairs[2]
+
+    def reach(self, speed: Tensor) -> Tensor:
+        """``[n, B]`` the centre distance (m) beyond which no wall segment caps a command of
+        norm ``speed`` ``[n, B]``: where the cap ``min(√(2·a·s), s/dt)`` of the gap ``s``
+        exceeds it, with room above float rounding."""
+        v = speed.mul(1 + 1e-3).add_(1e-6)
+        stop = torch.maximum(v * v / (2 * self.decel), v * self.dt).mul_(1 + 1e-3)
+        return stop.add_(self.radius + self.margin)
+
+    def dense(
+        self, command: Tensor, position: Tensor, velocity: Tensor, walls: WallTable
+    ) -> Tensor:
+        """The layer over every teammate and every wall segment, ``[2, n + S, n, B]`` each
+        round: the definition, which :meth:`__call__` computes over the segments that can
+        bind."""
         dirs, caps = self._constraints(position, velocity, walls)
         for _ in range(BRAKING_ROUNDS):
             excess = (dot(command.unsqueeze(1), dirs) - caps).clamp_(min=0)  # [n + S, n, B]
@@ -62,11 +166,9 @@ class BrakingLayer:
             command = command - along * worst
         return command
 
-    def _constraints(
-        self, position: Tensor, velocity: Tensor, walls: WallTable
-    ) -> tuple[Tensor, Tensor]:
-        """Unit directions ``[2, n + S, n, B]`` from each robot towards each teammate and each
-        wall segment's nearest point, and the speed cap along each ``[n + S, n, B]``."""
+    def _team(self, position: Tensor, velocity: Tensor) -> tuple[Tensor, Tensor]:
+        """Unit directions ``[2, n, n, B]`` from each robot towards each teammate, and the
+        speed cap along each ``[n, n, B]``."""
         a, dt, r = self.decel, self.dt, self.radius
         # Constraints first, robots second: [.., j, i, B] is teammate j of robot i.
         rel = position.unsqueeze(2) - position.unsqueeze(1)  # [2, j, i, B]: p_j − p_i
@@ -74,7 +176,15 @@ class BrakingLayer:
         gap = (d - (2 * r + self.margin)).clamp_(min=0)
         u = rel.div_(d)  # from i towards j
         away = dot(velocity.unsqueeze(2), u).sub_(self.max_dv).clamp_(min=0)  # j's, along u
-        cap = torch.minimum(gap.mul(0.5 * a).sqrt_(), gap / (2 * dt)).add_(away)
+        return u, torch.minimum(gap.mul(0.5 * a).sqrt_(), gap / (2 * dt)).add_(away)
+
+    def _constraints(
+        self, position: Tensor, velocity: Tensor, walls: WallTable
+    ) -> tuple[Tensor, Tensor]:
+        """Unit directions ``[2, n + S, n, B]`` from each robot towards each teammate and each
+        wall segment's nearest point, and the speed cap along each ``[n + S, n, B]``."""
+        a, dt, r = self.decel, self.dt, self.radius
+        u, cap = self._team(position, velocity)
         wall = walls.vectors(position)  # [2, S, n, B]: i to each segment's nearest point
         wall_d = dot(wall, wall).sqrt_().clamp_(min=1e-9)
         wall_gap = (wall_d - (r + self.margin)).clamp_(min=0)

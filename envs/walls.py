@@ -9,12 +9,22 @@ of the same distance.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor
 
 from envs.batched import dot
 
 __all__ = ["WallTable"]
+
+# Slack of :meth:`WallTable.near` over float rounding in the distances it reuses (m, plus a
+# millionth of the coordinates' magnitude): a segment a little beyond the reach may be kept,
+# none within it is left out.
+_NEAR_SLACK = 1e-3
+# A robot farther than this (m) from where the last distances were taken has its sub-env's
+# distances taken afresh by :meth:`WallTable.near` (a reset or a teleport).
+_NEAR_FRESH = 0.25
 
 
 class WallTable:
@@ -30,6 +40,11 @@ class WallTable:
     With ``ray_dirs`` ``[R, 2]`` it also casts those rays from the points
     (:meth:`ray_ranges`), on ``[R, S, n, B]`` buffers, the terms that depend on the walls and
     rays alone kept from one :meth:`update` to the next.
+
+    :meth:`near` answers which segments lie within a given reach of each point, from the
+    squared distances the last :meth:`distance` call left in its buffers (the simulator's
+    dynamics take them every step, at the proposed positions): the braking layer
+    (:mod:`envs.braking`) then checks each robot against those segments only.
     """
 
     def __init__(self, walls: Tensor, n: int, ray_dirs: Tensor | None = None) -> None:
@@ -43,13 +58,18 @@ class WallTable:
             self._parallel = torch.empty(R, S, 1, B, dtype=torch.bool, device=dev)
         self._ray_buffers: tuple[Tensor, ...] | None = None  # made by the first ray cast
         self._bits = max(1, (S - 1).bit_length())
-        self._a = torch.empty(2, S, 1, B, device=dev)
-        self._e = torch.empty(2, S, 1, B, device=dev)
-        self._proj = torch.empty(3, S, 1, B, device=dev)  # ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2
+        # a (x, y), e (x, y), then ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2: one table, so that the
+        # terms of any (segment, sub-env) pairs are gathered in one index_select (params).
+        self._params = torch.empty(7, S, 1, B, device=dev)
+        self._a, self._e, self._proj = self._params.split([2, 2, 3])
         self._index = torch.arange(S, dtype=torch.int32, device=dev)[:, None, None]
         self._t = torch.empty(S, n, B, device=dev)
         self._d = torch.empty(2, S, n, B, device=dev)  # point -> nearest point of each segment
         self._key = self._t.view(torch.int32)
+        # What near() reuses: the points of the last distance() call, and the sub-envs whose
+        # walls changed since (their buffered distances are to the old walls).
+        self._near_points: Tensor | None = None
+        self._near_stale = torch.ones(B, dtype=torch.bool, device=dev)
         self.update(torch.arange(B, device=dev), walls)
 
     def update(self, idx: Tensor, walls: Tensor) -> None:
@@ -62,6 +82,7 @@ class WallTable:
         self._proj[..., idx] = torch.stack(
             [e[0] * inv, e[1] * inv, -(a[0] * e[0] + a[1] * e[1]) * inv]
         )
+        self._near_stale[idx] = True
         # Python-level views, made once: the hot path then issues no indexing calls.
         self._ax, self._ay = self._a.unbind(0)
         self._ex, self._ey = self._e.unbind(0)
@@ -112,6 +133,66 @@ class WallTable:
             [torch.addcmul(self._ax - px, t, self._ex), torch.addcmul(self._ay - py, t, self._ey)]
         )
 
+    @property
+    def num_segments(self) -> int:
+        """``S``, the wall segments of each sub-env."""
+        return self._params.shape[1]
+
+    @property
+    def params(self) -> Tensor:
+        """``[7, S·B]`` each segment's terms (``a_x, a_y, e_x, e_y``, then the projection's
+        ``e_x/|e|², e_y/|e|², −(a·e)/|e|²``), column ``s·B + b`` for segment ``s`` of sub-env
+        ``b`` (a view: do not write)."""
+        return self._params.view(7, -1)
+
+    @staticmethod
+    def vectors_to(
+        params: Tensor | Sequence[Tensor], px: Tensor, py: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """``(x, y)`` of the vector from points ``(px, py)`` to the nearest point of the
+        segments whose seven terms are ``params`` (``[7, ...]`` or seven tensors: columns of
+        :attr:`params`, in any layout that broadcasts against the points): :meth:`vectors`'
+        arithmetic op for op, so that a segment and a point give the same bits either way."""
+        ax, ay, ex, ey, fx, fy, c = params
+        t = torch.addcmul(c, fx, px).addcmul_(fy, py).clamp_(0.0, 1.0)
+        return torch.addcmul(ax - px, t, ex), torch.addcmul(ay - py, t, ey)
+
+    def near(self, p: Tensor, reach: Tensor) -> Tensor:
+        """``[S, n, B]`` bool: which segments may lie within ``reach`` ``[n, B]`` (m) of the
+        points ``p`` ``[2, n, B]``. Every segment within reach is marked; a few a little beyond
+        it may be (a superset, by :data:`_NEAR_SLACK`).
+
+        The squared distances come from the last :meth:`distance` call, taken at points up to
+        a step's move away: a point ``m`` from where its distances were taken is within
+        ``reach`` of a segment only if that segment was within ``reach + m`` of it then. Sub-envs
+        whose walls changed since, or whose robots moved farther than :data:`_NEAR_FRESH`, are
+        measured afresh."""
+        slack = _NEAR_SLACK + 1e-6 * float(p.abs().amax())
+        if self._near_points is None or self._near_points.shape != p.shape:
+            return self._near_fresh(p, reach, slack)
+        shift = p - self._near_points
+        moved2 = dot(shift, shift)  # [n, B]
+        fresh = self._near_stale | moved2.amax(dim=0).gt(_NEAR_FRESH**2)
+        bound = moved2.sqrt_().add_(reach).add_(slack)
+        # The buffered keys are d² with their lowest `bits` bits replaced: 2^(bits − 23) apart.
+        near = self._t < bound.mul_(bound).mul_(1 + 2.0 ** (self._bits - 20))
+        envs = fresh.nonzero().squeeze(1)
+        if envs.numel():
+            sub = self._near_fresh(
+                p.index_select(2, envs), reach.index_select(1, envs), slack, envs
+            )
+            near.index_copy_(2, envs, sub)
+        return near
+
+    def _near_fresh(
+        self, p: Tensor, reach: Tensor, slack: float, envs: Tensor | None = None
+    ) -> Tensor:
+        """:meth:`near` from distances taken now, for sub-envs ``envs`` (all when None)."""
+        params = self._params[..., 0, :] if envs is None else self._params[..., 0, :][..., envs]
+        wx, wy = self.vectors_to(params[:, :, None], p[0], p[1])  # [S, n, m]
+        bound = (reach + slack) ** 2 * (1 + 1e-4)
+        return (wx * wx).add_(wy * wy).lt(bound)
+
     def distance(self, p: Tensor) -> tuple[Tensor, Tensor]:
         """Nearest-wall distance ``[n, B]`` and vector to the nearest wall point ``[2, n, B]``
         for points ``p`` ``[2, n, B]``."""
@@ -125,4 +206,10 @@ class WallTable:
         key = self._key.bitwise_and_(~((1 << bits) - 1)).bitwise_or_(self._index)
         k = key.amin(dim=0).bitwise_and_((1 << bits) - 1).long()
         vec = self._d.gather(1, k.expand(2, 1, *k.shape)).squeeze(1)
+        # For near(): the keys (d² with their lowest bits replaced, as floats) and the points.
+        if self._near_points is None or self._near_points.shape != p.shape:
+            self._near_points = p.clone()
+        else:
+            self._near_points.copy_(p)
+        self._near_stale.zero_()
         return dot(vec, vec).sqrt_(), vec
