@@ -10,14 +10,19 @@ Writes to ``--out``:
   teams, with the radius graph inside; the batch and the team size are dynamic;
 - ``policy.pt2``: the same program for ``torch.export.load(path).module()(observation,
   position)``;
+- ``braking.onnx`` and ``braking.pt2``, for a policy executed with the braking layer (the
+  default recipe's): ``command = braking(action, position, velocity, wall_points)``, the
+  simulator's layer (:class:`envs.braking.BrakingLayer`, the norm clip to ``v_max`` first)
+  over each robot's teammates and the wall points it senses (:class:`ExportedBrakingLayer`);
 - ``policy.json``: what goes in and out (shapes, units, frames, each observation feature and
   how to compute it), the limits the simulator applied, the formation templates, the
   communication radius, the control period, and the check below.
 
-Before writing the files are checked against the TensorDict policy on observations of real
-episodes (each of the checkpoint's team sizes, a test-split random corridor): the export
-fails if any action differs by more than ``--tolerance``. ``docs/deployment.md`` shows how a
-ROS 2 node would call it.
+Before writing the files are checked on states of real episodes (each of the checkpoint's team
+sizes, a test-split random corridor, executed as the policy was tested): the export fails if
+any action differs from the TensorDict policy's, or any capped command from the simulator's
+layer, by more than ``--tolerance``. ``docs/deployment.md`` shows how a ROS 2 node would call
+them.
 """
 
 from __future__ import annotations
@@ -39,10 +44,12 @@ from afor_trl.config import Config, ConfigError, config_with_overrides, validate
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import formation_template, make_env, split_seed
 from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
+from envs.batched import SELF_PAIR
+from envs.braking import BRAKING_ROUNDS
 from envs.features import FEATURE_REGISTRY, feature_size
 from envs.scenario import ScenarioConfig
 
-__all__ = ["ExportedPolicy", "export_policy", "main"]
+__all__ = ["ExportedBrakingLayer", "ExportedPolicy", "export_policy", "main"]
 
 
 class ExportedPolicy(nn.Module):
@@ -62,6 +69,57 @@ class ExportedPolicy(nn.Module):
     def forward(self, observation: Tensor, position: Tensor) -> Tensor:
         loc, _ = self.network(observation, position)
         return deterministic_action(loc, self.low, self.high)
+
+
+class ExportedBrakingLayer(nn.Module):
+    """The braking layer of :class:`envs.braking.BrakingLayer` from plain tensors, batch first.
+
+    ``forward(action [B, n, 2], position [B, n, 2], velocity [B, n, 2], wall_points
+    [B, n, W, 2]) -> command [B, n, 2]`` (m/s, m, m/s, m; world frame): each action is clipped
+    to norm ``v_max`` (as the simulator does before its layer), then capped towards each
+    teammate and each of the robot's ``W`` wall points: the nearest point of each wall segment
+    of the map (what the simulator uses), or the returns of a scan. Points far away never
+    bind, so ``W`` may be padded with distant ones. Robot ``i``'s command depends on its own
+    action and wall points and on its teammates' positions and velocities only.
+
+    The same caps and rounds as the simulator's (:meth:`envs.braking.BrakingLayer.dense`),
+    always all :data:`envs.braking.BRAKING_ROUNDS` of them (a round with nothing exceeded
+    changes nothing).
+    """
+
+    def __init__(self, radius: float, margin: float, a_max: float, dt: float, v_max: float):
+        super().__init__()
+        self.radius, self.margin, self.dt, self.v_max = radius, margin, dt, v_max
+        self.decel, self.max_dv = 0.5 * a_max, a_max * dt
+
+    def forward(
+        self, action: Tensor, position: Tensor, velocity: Tensor, wall_points: Tensor
+    ) -> Tensor:
+        a, dt, r = self.decel, self.dt, self.radius
+        limit = self.v_max
+        norm2 = (action * action).sum(-1, keepdim=True)
+        command = action * norm2.clamp_min(limit * limit).rsqrt() * limit
+        # [b, i, j]: teammate j of robot i; a robot's pair with itself is pushed out of reach.
+        rel = position[:, None, :, :] - position[:, :, None, :]  # p_j − p_i
+        index = torch.arange(position.shape[1], device=position.device)
+        own = (index[:, None] == index[None, :]).to(position.dtype) * SELF_PAIR
+        d = ((rel * rel).sum(-1) + own).sqrt()
+        gap = (d - (2 * r + self.margin)).clamp(min=0)
+        u = rel / d[..., None]
+        away = ((velocity[:, None, :, :] * u).sum(-1) - self.max_dv).clamp(min=0)
+        cap = torch.minimum((gap * (0.5 * a)).sqrt(), gap / (2 * dt)) + away
+        wall = wall_points - position[:, :, None, :]  # [b, i, w]: to each wall point
+        wall_d = (wall * wall).sum(-1).sqrt().clamp(min=1e-9)
+        wall_gap = (wall_d - (r + self.margin)).clamp(min=0)
+        wall_cap = torch.minimum((wall_gap * (2 * a)).sqrt(), wall_gap / dt)
+        dirs = torch.cat([u, wall / wall_d[..., None]], dim=2)  # [b, i, n + W, 2]
+        caps = torch.cat([cap, wall_cap], dim=2)
+        for _ in range(BRAKING_ROUNDS):
+            excess = ((command[:, :, None, :] * dirs).sum(-1) - caps).clamp(min=0)
+            worst, k = excess.max(dim=-1)
+            along = dirs.gather(2, k[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+            command = command - along * worst[..., None]
+        return command
 
 
 def _network(actor: nn.Module) -> AFORNetwork:
@@ -89,6 +147,29 @@ def _episodes(config, actor, n: int, episodes: int) -> tuple[Tensor, Tensor, Ten
         agents["position"].reshape(*flat, 2),
         agents["action"].reshape(*flat, 2),
     )
+
+
+@torch.no_grad()
+def _braking_states(config, actor, n: int, episodes: int) -> tuple[Tensor, ...]:
+    """Along ``episodes`` test-split episodes with ``n`` robots, executed with the layer: the
+    actions, positions, velocities and wall points (the nearest point of each wall segment)
+    before each step, and the simulator's capped commands, batch first ``[E·T, n, ...]``."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    env = make_env(config, episodes, split_seed("test", config.seed, 63), n_robots=n)
+    sim = env.sim
+    states: list[tuple[Tensor, ...]] = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        for _ in range(config.env.max_steps):
+            td = actor(td)
+            action = td["agents", "action"]
+            p, v = sim._p, sim._v  # [2, n, E]
+            points = (sim._walls.vectors(p) + p.unsqueeze(1)).permute(3, 2, 1, 0)  # [E, n, S, 2]
+            command = sim._brake(sim._command(action), p, v, sim._walls).permute(2, 1, 0)
+            states.append((action, sim.pos, sim.vel, points, command))
+            _, td = env.step_and_maybe_reset(td)
+    return tuple(torch.cat(x).contiguous() for x in zip(*states, strict=True))
 
 
 def export_policy(
@@ -128,6 +209,18 @@ def export_policy(
     if onnx:
         files["onnx"] = _write_onnx(exported, (obs[:2], pos[:2]), out)
     check = {"episodes_per_size": episodes, **_check_against_policy(out, files, samples, tolerance)}
+    sim = env.sim.cfg
+    if sim.safety == "brake":
+        layer = ExportedBrakingLayer(
+            sim.radius, sim.safety_margin, sim.a_max, sim.dt, sim.v_max
+        ).eval()
+        states = {n: _braking_states(config, actor, n, episodes) for n in config.team_sizes}
+        example = tuple(x[:2] for x in states[config.team_sizes[0]][:4])
+        braking = {"pt2": _write_pt2(layer, example, out, "braking")}
+        if onnx:
+            braking["onnx"] = _write_onnx(layer, example, out, "braking")
+        check["braking"] = _check_braking(out, braking, states, tolerance, sim.v_max)
+        files.update({f"braking_{k}": v for k, v in braking.items()})
 
     description = _description(checkpoint, state, config, env, files, check)
     (out / "policy.json").write_text(json.dumps(description, indent=1))
@@ -159,34 +252,97 @@ def _onnx_wanted(onnx: bool | None) -> bool:
     return has_onnx if onnx is None else onnx
 
 
-def _dynamic_shapes() -> dict[str, dict[int, torch.export.Dim]]:
-    """The batch of teams and the team size, dynamic in both inputs."""
+# The programs written, by name: their inputs and output (braking: ExportedBrakingLayer).
+_PROGRAMS = {
+    "policy": (("observation", "position"), "action"),
+    "braking": (("action", "position", "velocity", "wall_points"), "command"),
+}
+
+
+def _dynamic_shapes(name: str) -> dict[str, dict[int, torch.export.Dim]]:
+    """The batch of teams and the team size, dynamic in every input (and the number of wall
+    points in the braking layer's)."""
     batch = torch.export.Dim("batch", min=1, max=1 << 20)
     team = torch.export.Dim("n_robots", min=2, max=64)
-    return {"observation": {0: batch, 1: team}, "position": {0: batch, 1: team}}
+    shapes = {k: {0: batch, 1: team} for k in _PROGRAMS[name][0]}
+    if name == "braking":
+        shapes["wall_points"][2] = torch.export.Dim("wall_points", min=1, max=1 << 16)
+    return shapes
 
 
-def _write_pt2(exported: ExportedPolicy, example: tuple[Tensor, Tensor], out: Path) -> str:
-    """``policy.pt2``: ``exported`` traced by ``torch.export`` on ``example`` (observation
-    ``[B, n, F]``, position ``[B, n, 2]``); returns the file's name."""
-    program = torch.export.export(exported, example, dynamic_shapes=_dynamic_shapes())
-    torch.export.save(program, out / "policy.pt2")
-    return "policy.pt2"
+def _write_pt2(
+    exported: nn.Module, example: tuple[Tensor, ...], out: Path, name: str = "policy"
+) -> str:
+    """``<name>.pt2``: ``exported`` traced by ``torch.export`` on ``example`` (the inputs of
+    :data:`_PROGRAMS`, batch first); returns the file's name."""
+    program = torch.export.export(exported, example, dynamic_shapes=_dynamic_shapes(name))
+    torch.export.save(program, out / f"{name}.pt2")
+    return f"{name}.pt2"
 
 
-def _write_onnx(exported: ExportedPolicy, example: tuple[Tensor, Tensor], out: Path) -> str:
-    """``policy.onnx``: ``exported`` through torch's dynamo ONNX exporter, traced on
+def _write_onnx(
+    exported: nn.Module, example: tuple[Tensor, ...], out: Path, name: str = "policy"
+) -> str:
+    """``<name>.onnx``: ``exported`` through torch's dynamo ONNX exporter, traced on
     ``example``; returns the file's name."""
+    inputs, output = _PROGRAMS[name]
     onnx_program = torch.onnx.export(
         exported,
         example,
         dynamo=True,
-        input_names=["observation", "position"],
-        output_names=["action"],
-        dynamic_shapes=_dynamic_shapes(),
+        input_names=list(inputs),
+        output_names=[output],
+        dynamic_shapes=_dynamic_shapes(name),
     )
-    onnx_program.save(str(out / "policy.onnx"))
-    return "policy.onnx"
+    onnx_program.save(str(out / f"{name}.onnx"))
+    return f"{name}.onnx"
+
+
+def _check_braking(
+    out: Path,
+    files: dict[str, str],
+    states: dict[int, tuple[Tensor, ...]],
+    tolerance: float,
+    v_max: float,
+) -> dict[str, Any]:
+    """The written braking programs against the simulator's layer on ``states`` (per team
+    size, :func:`_braking_states`): ``max_abs_diff`` per size and program (m/s), the team
+    states, and the robot commands of those states and how many the layer changed (beyond the
+    clip to ``v_max``).
+
+    Raises:
+        ConfigError: a command differs by more than ``tolerance``.
+    """
+    check: dict[str, Any] = {"max_abs_diff": {}, "samples": 0}
+    check |= {"robot_commands": 0, "robot_commands_capped": 0}
+    loaded = torch.export.load(out / files["pt2"]).module()
+    session = None
+    if "onnx" in files:
+        import onnxruntime
+
+        session = onnxruntime.InferenceSession(str(out / files["onnx"]))
+    names = _PROGRAMS["braking"][0]
+    for n, (*inputs, want) in states.items():
+        with torch.no_grad():
+            diffs = {"pt2": (loaded(*inputs) - want).abs().max().item()}
+        if session is not None:
+            got = session.run(None, {k: x.numpy() for k, x in zip(names, inputs, strict=True)})
+            diffs["onnx"] = float(abs(got[0] - want.numpy()).max())
+        check["max_abs_diff"][str(n)] = diffs
+        action = inputs[0]
+        clipped = action * (action * action).sum(-1, keepdim=True).clamp_min(v_max**2).rsqrt()
+        check["robot_commands"] += want.shape[0] * want.shape[1]
+        check["robot_commands_capped"] += int(
+            (want - clipped * v_max).abs().amax(-1).gt(1e-6).sum()
+        )
+        worst = max(diffs.values())
+        if not worst <= tolerance:
+            raise ConfigError(
+                f"the exported braking layer differs from the simulator's by {worst:.2e} m/s "
+                f"with {n} robots (tolerance {tolerance:g}); nothing is usable in {out}"
+            )
+        check["samples"] += len(want)
+    return check
 
 
 def _check_against_policy(
@@ -241,9 +397,12 @@ def _description(
     sensor constants, the formation templates, where the policy comes from, and the check."""
     sim = env.sim.cfg
     observation_dim = env.observation_spec["agents", "observation"].shape[-1]
+    interface = _interface(config, int(observation_dim))
+    if "braking_pt2" in files:
+        interface["braking"] = _braking_interface()
     return {
         "files": files,
-        "interface": _interface(config, int(observation_dim)),
+        "interface": interface,
         "coordinate_frames": {
             "world": "the corridor map's frame (x, y in m); the corridor runs along the centreline "
             "from its first point to its last",
@@ -313,6 +472,40 @@ def _interface(config: Config, observation_dim: int) -> dict[str, Any]:
     }
 
 
+def _braking_interface() -> dict[str, Any]:
+    """``policy.json``'s inputs and output of ``braking.onnx`` / ``braking.pt2``."""
+    team = ["batch", "n_robots", 2]
+    return {
+        "inputs": {
+            "action": {"shape": team, "units": "m/s", "frame": "world", "note": "the policy's"},
+            "position": {"shape": team, "units": "m", "frame": "world"},
+            "velocity": {
+                "shape": team,
+                "units": "m/s",
+                "frame": "world",
+                "note": "each robot's measured velocity (the teammates' enter the caps)",
+            },
+            "wall_points": {
+                "shape": ["batch", "n_robots", "wall_points", 2],
+                "units": "m",
+                "frame": "world",
+                "note": "per robot, points on the walls: the nearest point of each wall "
+                "segment of the map (as in training), or a scan's returns; pad with far points",
+            },
+        },
+        "outputs": {
+            "command": {
+                "shape": team,
+                "units": "m/s",
+                "frame": "world",
+                "meaning": "the action clipped to norm v_max, its speed towards each teammate "
+                "and wall point capped so that the robot can still stop (envs.braking)",
+            }
+        },
+        "dtype": "float32",
+    }
+
+
 def _limits(sim: ScenarioConfig, bounds: Any) -> dict[str, Any]:
     """``policy.json``'s limits: what the simulator applied between the policy's command and
     the robot (``bounds``: the action spec's box)."""
@@ -328,7 +521,8 @@ def _limits(sim: ScenarioConfig, bounds: Any) -> dict[str, Any]:
         "between its command and the robot "
         "(envs.braking.BrakingLayer: the speed towards each teammate "
         "and wall capped so that the robot can still stop, at a_max/2, margin "
-        "safety_margin_m); run the same layer on the robot. none: no layer",
+        "safety_margin_m); run the same layer on the robot: braking.onnx / braking.pt2 "
+        "(interface.braking). none: no layer",
     }
 
 

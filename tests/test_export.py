@@ -1,5 +1,6 @@
-"""Policy export (``afor_trl.export``): the artefacts act as the TensorDict policy does, loaded
-in a process where ``afor_trl``, ``envs``, ``tensordict`` and ``torchrl`` cannot be imported."""
+"""Policy export (``afor_trl.export``): the artefacts act as the TensorDict policy does, and the
+exported braking layer as the simulator's, loaded in a process where ``afor_trl``, ``envs``,
+``tensordict`` and ``torchrl`` cannot be imported."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from afor_trl.checkpoint import load_policy, save_checkpoint
 from afor_trl.config import config_with_overrides, validate
 from afor_trl.evaluation import make_env, split_seed
-from afor_trl.export import export_policy
+from afor_trl.export import ExportedBrakingLayer, export_policy
 from afor_trl.modules import make_afor_actor_critic
+from envs import CorridorFormationSim
 
 REPO = Path(__file__).resolve().parent.parent
 POLICY = REPO / "checkpoints" / "no_layer" / "afor_circle_n3-5-7-9_random_s1.pt"
@@ -42,6 +44,14 @@ for n in (3, 7):
     out[f"onnx_{n}"] = session.run(None, {"observation": obs, "position": pos})[0]
     with torch.no_grad():
         out[f"pt2_{n}"] = program(torch.from_numpy(obs), torch.from_numpy(pos)).numpy()
+braking = onnxruntime.InferenceSession(folder + "/braking.onnx")
+braking_pt2 = torch.export.load(folder + "/braking.pt2").module()
+names = ("action", "position", "velocity", "wall_points")
+for n in (3, 7):
+    feed = {k: inputs[f"braking_{k}_{n}"] for k in names}
+    out[f"braking_onnx_{n}"] = braking.run(None, feed)[0]
+    with torch.no_grad():
+        out[f"braking_pt2_{n}"] = braking_pt2(*(torch.from_numpy(feed[k]) for k in names)).numpy()
 try:
     import afor_trl  # noqa: F401
     out["leak"] = np.ones(1)
@@ -63,6 +73,26 @@ def exported(tmp_path_factory):
     return folder, description
 
 
+def _braking_states(n: int, steps: int = 40, num_envs: int = 8):
+    """States of a sim with the braking layer driven into walls and teammates: the inputs of
+    the exported layer (batch first, wall points: the nearest point of each segment) and the
+    simulator's capped commands."""
+    sim = CorridorFormationSim(num_envs, n, "circle", "curved", seed=n, safety="brake")
+    gen = torch.Generator().manual_seed(n)
+    inputs = {k: [] for k in ("action", "position", "velocity", "wall_points")}
+    want = []
+    for _ in range(steps):
+        action = (torch.rand(num_envs, n, 2, generator=gen) * 2 - 1) * 1.2
+        p, v = sim._p, sim._v
+        inputs["action"].append(action)
+        inputs["position"].append(sim.pos.clone())
+        inputs["velocity"].append(sim.vel.clone())
+        inputs["wall_points"].append((sim._walls.vectors(p) + p.unsqueeze(1)).permute(3, 2, 1, 0))
+        want.append(sim._brake(sim._command(action), p, v, sim._walls).permute(2, 1, 0))
+        sim.step(action)
+    return {k: torch.cat(x).contiguous() for k, x in inputs.items()}, torch.cat(want)
+
+
 def test_the_exported_policy_acts_as_the_tensordict_policy_without_this_package(exported):
     folder, _ = exported
     state = load_policy(POLICY)
@@ -80,6 +110,8 @@ def test_the_exported_policy_acts_as_the_tensordict_policy_without_this_package(
         )
         inputs[f"position_{n}"] = agents["position"].reshape(-1, n, 2).numpy()
         expected[n] = agents["action"].reshape(-1, n, 2).numpy()
+        braking_inputs, expected[f"braking_{n}"] = _braking_states(n)
+        inputs |= {f"braking_{k}_{n}": x.numpy() for k, x in braking_inputs.items()}
     np.savez(folder / "inputs.npz", **inputs)
     done = subprocess.run(
         [sys.executable, "-c", LOADER, str(folder)],
@@ -94,6 +126,30 @@ def test_the_exported_policy_acts_as_the_tensordict_policy_without_this_package(
     for n in (3, 7):
         np.testing.assert_allclose(out[f"onnx_{n}"], expected[n], atol=1e-5)
         np.testing.assert_allclose(out[f"pt2_{n}"], expected[n], atol=1e-5)
+        want = expected[f"braking_{n}"].numpy()
+        capped = np.abs(want - inputs[f"braking_action_{n}"]).max(-1) > 1e-3
+        assert capped.mean() > 0.2  # the layer binds in these states
+        for program in ("onnx", "pt2"):
+            np.testing.assert_allclose(out[f"braking_{program}_{n}"], want, atol=1e-5)
+
+
+def test_the_exported_braking_layer_is_the_simulators_and_per_robot():
+    inputs, want = _braking_states(5, steps=30)
+    sim = CorridorFormationSim(1, 5, "circle", "curved", safety="brake").cfg
+    layer = ExportedBrakingLayer(sim.radius, sim.safety_margin, sim.a_max, sim.dt, sim.v_max)
+    names = ("action", "position", "velocity", "wall_points")
+    got = layer(*(inputs[k] for k in names))
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+    # Far wall points (padding) change nothing; a robot's command does not depend on the
+    # other robots' actions or wall points.
+    far = torch.full_like(inputs["wall_points"][:, :, :7], 1e4)
+    padded = dict(inputs, wall_points=torch.cat([inputs["wall_points"], far], dim=2))
+    torch.testing.assert_close(layer(*(padded[k] for k in names)), got, atol=0, rtol=0)
+    other = dict(inputs, action=inputs["action"].clone(), wall_points=padded["wall_points"])
+    other["action"][:, 1:] = 0.3
+    other["wall_points"] = other["wall_points"].clone()
+    other["wall_points"][:, 1:] = 1e4
+    torch.testing.assert_close(layer(*(other[k] for k in names))[:, 0], got[:, 0], atol=0, rtol=0)
 
 
 def test_the_description_says_what_goes_in_and_out(exported):
@@ -109,11 +165,26 @@ def test_the_description_says_what_goes_in_and_out(exported):
     assert description["limits"]["v_max"] == 1.0
     assert description["limits"]["safety"] == "brake"  # trained without, executed with it
     assert set(description["formation"]["circle"]) == {"3", "5", "7", "9"}
-    assert description["files"] == {"pt2": "policy.pt2", "onnx": "policy.onnx"}
+    assert description["files"] == {
+        "pt2": "policy.pt2",
+        "onnx": "policy.onnx",
+        "braking_pt2": "braking.pt2",
+        "braking_onnx": "braking.onnx",
+    }
     check = description["check"]["max_abs_diff"]
     assert (
         set(check) == {"3", "5", "7", "9"} and max(max(d.values()) for d in check.values()) < 1e-4
     )
+    braking = description["check"]["braking"]
+    assert set(braking["max_abs_diff"]) == {"3", "5", "7", "9"}
+    assert max(max(d.values()) for d in braking["max_abs_diff"].values()) < 1e-5
+    assert 0 < braking["robot_commands_capped"] < braking["robot_commands"]
+    assert list(description["interface"]["braking"]["inputs"]) == [
+        "action",
+        "position",
+        "velocity",
+        "wall_points",
+    ]
 
 
 def test_the_export_command_refuses_what_it_cannot_export(tmp_path):
