@@ -17,6 +17,8 @@ what it costs beside the step (``results/env_throughput.md``).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -28,6 +30,15 @@ __all__ = ["BrakingLayer"]
 # Rounds of removing the most exceeded cap, one constraint per robot each; a command still
 # past a cap after them is stopped by the blocked-move dynamics (envs.dynamics).
 BRAKING_ROUNDS = 4
+
+
+def _at_least_one(pairs: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
+    """``(robot, u_x, u_y, cap)`` of the (segment, robot) pairs, or, with none, one pair that
+    never binds (robot 0, an infinite cap)."""
+    if pairs[0].numel():
+        return pairs
+    robot, ux, uy, cap = pairs
+    return robot.new_zeros(1), ux.new_zeros(1), uy.new_zeros(1), cap.new_full((1,), math.inf)
 
 
 class BrakingLayer:
@@ -90,34 +101,30 @@ class BrakingLayer:
         px, py = (x.index_select(0, robot) for x in position.reshape(2, N))
         params = [x.index_select(0, column) for x in walls.params]
         wx, wy = walls.vectors_to(params, px, py)  # [P] each
-        P = robot.numel()
-        if not P:  # no segment near: one that never binds stands in
-            robot = robot.new_zeros(1)
-            wx, wy = wx.new_ones(1), wy.new_zeros(1)
         wall_d = (wx * wx).add_(wy * wy).sqrt_().clamp_(min=1e-9)
         wall_gap = (wall_d - (r + self.margin)).clamp_(min=0)
         wall_cap = torch.minimum(wall_gap.mul(2 * a).sqrt_(), wall_gap / dt)
-        if not P:
-            wall_cap.fill_(float("inf"))
-        wall_ux, wall_uy = wx.div_(wall_d), wy.div_(wall_d)
-        # Each pair's excess is ranked by one int64 key: the excess's bits (order-preserving
-        # for floats >= 0) above, the pair's place from the end below, so that a robot's
-        # largest key holds its largest excess and, of equal ones, the first segment's place.
-        count = wall_ux.shape[0]
-        place_from_end = torch.arange(count, 0, -1, device=robot.device)
+        pairs = (robot, wx.div_(wall_d), wy.div_(wall_d), wall_cap)
 
         c = command.reshape(2, N)
-        for _ in range(BRAKING_ROUNDS):
+        for rnd in range(BRAKING_ROUNDS):
+            robot, wall_ux, wall_uy, wall_cap = pairs = _at_least_one(pairs)
             cx, cy = c.unbind(0)
             team = (team_ux * cx).add_(team_uy * cy).sub_(team_cap).clamp_(min=0)  # [n, N]
             team_worst, j = team.max(dim=0)  # the first of equal maxima
             wall = (wall_ux * cx.index_select(0, robot)).add_(wall_uy * cy.index_select(0, robot))
             wall.sub_(wall_cap).clamp_(min=0)
-            key = wall.view(torch.int32).long().bitwise_left_shift_(32).add_(place_from_end)
+            # Each pair's excess is ranked by one int64 key: the excess's bits (order-preserving
+            # for floats >= 0) above, the pair's place from the end below, so that a robot's
+            # largest key holds its largest excess and, of equal ones, the first pair's place.
+            count = robot.numel()
+            key = wall.view(torch.int32).long().bitwise_left_shift_(32)
+            key.add_(torch.arange(count, 0, -1, device=key.device))
             best = torch.zeros_like(j).scatter_reduce_(0, robot, key, "amax")  # [N]
             wall_worst = best.bitwise_right_shift(32).int().view(torch.float32)
             worst = torch.maximum(team_worst, wall_worst)
-            if not bool(worst.gt(0).any()):
+            active = worst.gt(0)
+            if not bool(active.any()):
                 break
             # A segment wins only above every teammate (these come first in the order).
             first = best.bitwise_and_(0xFFFFFFFF).neg_().add_(count).clamp_(0, count - 1)
@@ -129,6 +136,13 @@ class BrakingLayer:
                 by_wall, wall_uy.index_select(0, first), team_uy.gather(0, j[None])[0]
             )
             c = torch.stack([cx - along_x * worst, cy - along_y * worst])
+            if rnd + 1 < BRAKING_ROUNDS:
+                # A robot with nothing exceeded is done (its command stays); of the others,
+                # a segment whose cap is above the command's new speed cannot bind again.
+                speed = dot(c, c).sqrt_().mul_(1 + 1e-4).add_(1e-6)
+                live = wall_cap.lt(speed.masked_fill_(~active, -1.0).index_select(0, robot))
+                kept = live.nonzero().squeeze(1)
+                pairs = tuple(x.index_select(0, kept) for x in pairs)
         return c.view(2, n, B)
 
     def _pair_tables(self, shape: torch.Size, device: torch.device) -> tuple[Tensor, Tensor]:
