@@ -552,10 +552,15 @@ def main(argv: list[str] | None = None) -> None:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
-    worst = max(max(d.values()) for d in description["check"]["max_abs_diff"].values())
+    check = description["check"]
+    worst = max(max(d.values()) for d in check["max_abs_diff"].values())
+    braking = ""
+    if "braking" in check:
+        layer = max(max(d.values()) for d in check["braking"]["max_abs_diff"].values())
+        braking = f", braking layer max |Δcommand| {layer:.1e} m/s"
     print(
         f"wrote {', '.join(description['files'].values())} and policy.json to {out}: "
-        f"{description['check']['samples']} team states checked, max |Δaction| {worst:.1e} m/s"
+        f"{check['samples']} team states checked, max |Δaction| {worst:.1e} m/s{braking}"
     )
 
 
