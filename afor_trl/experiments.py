@@ -131,8 +131,32 @@ class Recipe:
     corridors: list[str] | None = None
     sizes: list[int] | None = None
     conditions: list[Condition] | None = None
-    method_conditions: dict[str, Condition] | None = None
+    # Typed Any for Hydra (a typed dict of dataclasses refuses a key added on the command line,
+    # `+method_conditions.lf.safety=brake`): made Conditions by __post_init__.
+    method_conditions: dict[str, Any] | None = None
     requires: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.method_conditions is not None:
+            self.method_conditions = _method_conditions(self.method_conditions)
+
+
+def _method_conditions(values: dict[str, Any]) -> dict[str, Condition]:
+    """``method: condition`` with each condition a :class:`Condition` (given as one or as its
+    fields)."""
+    out = {}
+    for method, value in values.items():
+        if isinstance(value, Condition):
+            out[method] = value
+            continue
+        try:
+            out[method] = Condition(**dict(value or {}))
+        except TypeError as err:
+            fields_ = [f.name for f in dataclasses.fields(Condition)]
+            raise ValueError(
+                f"method_conditions.{method}: {err}; a condition has the fields {fields_}"
+            ) from None
+    return out
 
 
 @dataclass
@@ -159,8 +183,9 @@ class ExperimentsConfig:
     train_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
     train_overrides: list[str] = field(default_factory=list)  # of the runs of source=train
-    # A method's own condition instead of `conditions` (e.g. greedy: {safety: brake}).
-    method_conditions: dict[str, Condition] = field(default_factory=dict)
+    # A method's own condition instead of `conditions` (e.g. greedy: {safety: brake}); typed
+    # Any as Recipe's, made Conditions by __post_init__.
+    method_conditions: dict[str, Any] = field(default_factory=dict)
     # Recipes (name: Recipe): each one's policies scored on its own cells, every row tagged
     # with its recipe; `recipe` picks one of them, or all. None: the keys above alone.
     recipes: dict[str, Recipe] = field(default_factory=dict)
@@ -170,6 +195,7 @@ class ExperimentsConfig:
     threads: int = 1
 
     def __post_init__(self) -> None:
+        self.method_conditions = _method_conditions(self.method_conditions)
         if self.report not in REPORTS:
             raise ValueError(f"report must be one of {sorted(REPORTS)}, got {self.report!r}")
         if self.source not in ("checkpoints", "train"):

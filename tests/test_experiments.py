@@ -17,7 +17,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 
-from afor_trl.conditions import Perturbation, PerturbedPolicy
+from afor_trl.conditions import Condition, Perturbation, PerturbedPolicy
 from afor_trl.config import ConfigError, compose_config, validate
 from afor_trl.evaluate import EvaluateConfig
 from afor_trl.evaluate import run as evaluate_run
@@ -417,6 +417,17 @@ def test_every_study_is_a_config_that_composes_and_validates():
         experiments_config(["experiment=generalisation", "methods=[afor,lf]"])
     with pytest.raises(ConfigError, match="methods"):
         experiments_config(["experiment=table1", "methods=[afor,ppo]"])
+    # A method's own condition, added from the command line, to a study and to a recipe.
+    added = experiments_config(["experiment=braking_layer", "+method_conditions.dgnn.safety=brake"])
+    assert added.condition_of("dgnn") == [Condition(safety="brake")]
+    assert added.condition_of("afor") == added.conditions
+    table = experiments_config(
+        ["experiment=table1", "recipe=paper", "+recipes.paper.method_conditions.lf.safety=brake"]
+    )
+    assert table.for_recipe("paper").condition_of("lf") == [Condition(safety="brake")]
+    assert table.for_recipe("paper").condition_of("greedy") == [Condition(safety="brake")]
+    with pytest.raises(ConfigError, match="method_conditions.dgnn: .*fields"):
+        experiments_config(["experiment=braking_layer", "+method_conditions.dgnn.safty=brake"])
 
 
 def test_a_study_runs_every_method_under_every_condition(tmp_path):
