@@ -425,7 +425,7 @@ REPO = Path(__file__).resolve().parent.parent
         ("no_layer", "none", "none", {"circle", "wedge", "line"}),
         ("default", "none", "brake", {"circle", "wedge", "line"}),
         ("paper", "none", "none", {"circle", "wedge"}),  # the line is not trained yet
-        ("teacher", "none", "brake", {"wedge"}),  # train=teacher
+        ("teacher", "none", "brake", {"wedge", "circle"}),  # train=teacher
     ],
 )
 def test_the_shipped_policies_load_and_act(folder, safety, executed, formations):
