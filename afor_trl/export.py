@@ -71,6 +71,11 @@ class ExportedPolicy(nn.Module):
         return deterministic_action(loc, self.low, self.high)
 
 
+def _clip_to_norm(v: Tensor, limit: float) -> Tensor:
+    """``v`` ``[..., 2]`` clipped to norm ``limit`` (the simulator's clip of a command)."""
+    return v * (v * v).sum(-1, keepdim=True).clamp_min(limit * limit).rsqrt() * limit
+
+
 class ExportedBrakingLayer(nn.Module):
     """The braking layer of :class:`envs.braking.BrakingLayer` from plain tensors, batch first.
 
@@ -96,9 +101,7 @@ class ExportedBrakingLayer(nn.Module):
         self, action: Tensor, position: Tensor, velocity: Tensor, wall_points: Tensor
     ) -> Tensor:
         a, dt, r = self.decel, self.dt, self.radius
-        limit = self.v_max
-        norm2 = (action * action).sum(-1, keepdim=True)
-        command = action * norm2.clamp_min(limit * limit).rsqrt() * limit
+        command = _clip_to_norm(action, self.v_max)
         # [b, i, j]: teammate j of robot i; a robot's pair with itself is pushed out of reach.
         rel = position[:, None, :, :] - position[:, :, None, :]  # p_j − p_i
         index = torch.arange(position.shape[1], device=position.device)
@@ -298,6 +301,31 @@ def _write_onnx(
     return f"{name}.onnx"
 
 
+def _loaded_programs(out: Path, files: dict[str, str], name: str) -> dict[str, Any]:
+    """The written programs of ``name`` (:data:`_PROGRAMS`), loaded back from ``files``
+    (``pt2``, and ``onnx`` when written), each a callable from input tensors to an output
+    tensor."""
+    loaded = torch.export.load(out / files["pt2"]).module()
+
+    def pt2(*inputs: Tensor) -> Tensor:
+        with torch.no_grad():
+            return loaded(*inputs)
+
+    run: dict[str, Any] = {"pt2": pt2}
+    if "onnx" in files:
+        import onnxruntime
+
+        session = onnxruntime.InferenceSession(str(out / files["onnx"]))
+        names = _PROGRAMS[name][0]
+
+        def onnx(*inputs: Tensor) -> Tensor:
+            feed = {k: x.numpy() for k, x in zip(names, inputs, strict=True)}
+            return torch.from_numpy(session.run(None, feed)[0])
+
+        run["onnx"] = onnx
+    return run
+
+
 def _check_braking(
     out: Path,
     files: dict[str, str],
@@ -315,26 +343,13 @@ def _check_braking(
     """
     check: dict[str, Any] = {"max_abs_diff": {}, "samples": 0}
     check |= {"robot_commands": 0, "robot_commands_capped": 0}
-    loaded = torch.export.load(out / files["pt2"]).module()
-    session = None
-    if "onnx" in files:
-        import onnxruntime
-
-        session = onnxruntime.InferenceSession(str(out / files["onnx"]))
-    names = _PROGRAMS["braking"][0]
+    run = _loaded_programs(out, files, "braking")
     for n, (*inputs, want) in states.items():
-        with torch.no_grad():
-            diffs = {"pt2": (loaded(*inputs) - want).abs().max().item()}
-        if session is not None:
-            got = session.run(None, {k: x.numpy() for k, x in zip(names, inputs, strict=True)})
-            diffs["onnx"] = float(abs(got[0] - want.numpy()).max())
+        diffs = {k: float((program(*inputs) - want).abs().max()) for k, program in run.items()}
         check["max_abs_diff"][str(n)] = diffs
-        action = inputs[0]
-        clipped = action * (action * action).sum(-1, keepdim=True).clamp_min(v_max**2).rsqrt()
         check["robot_commands"] += want.shape[0] * want.shape[1]
-        check["robot_commands_capped"] += int(
-            (want - clipped * v_max).abs().amax(-1).gt(1e-6).sum()
-        )
+        capped = (want - _clip_to_norm(inputs[0], v_max)).abs().amax(-1).gt(1e-6)
+        check["robot_commands_capped"] += int(capped.sum())
         worst = max(diffs.values())
         if not worst <= tolerance:
             raise ConfigError(
@@ -362,18 +377,9 @@ def _check_against_policy(
         ConfigError: an action differs by more than ``tolerance``.
     """
     check = {"team_sizes": list(samples), "max_abs_diff": {}}
-    loaded = torch.export.load(out / files["pt2"]).module()
-    session = None
-    if "onnx" in files:
-        import onnxruntime
-
-        session = onnxruntime.InferenceSession(str(out / files["onnx"]))
+    run = _loaded_programs(out, files, "policy")
     for n, (o, p, a) in samples.items():
-        with torch.no_grad():
-            diffs = {"pt2": (loaded(o, p) - a).abs().max().item()}
-        if session is not None:
-            got = session.run(None, {"observation": o.numpy(), "position": p.numpy()})[0]
-            diffs["onnx"] = float(abs(got - a.numpy()).max())
+        diffs = {k: float((program(o, p) - a).abs().max()) for k, program in run.items()}
         check["max_abs_diff"][str(n)] = diffs
         worst = max(diffs.values())
         if not worst <= tolerance:

@@ -127,11 +127,7 @@ class WallTable:
     def vectors(self, p: Tensor) -> Tensor:
         """``[2, S, n, B]`` vector from points ``p`` ``[2, n, B]`` to the nearest point of
         each segment (fresh tensors, the buffers of :meth:`distance` untouched)."""
-        px, py = p.unbind(0)
-        t = torch.addcmul(self._c, self._fx, px).addcmul_(self._fy, py).clamp_(0.0, 1.0)
-        return torch.stack(
-            [torch.addcmul(self._ax - px, t, self._ex), torch.addcmul(self._ay - py, t, self._ey)]
-        )
+        return torch.stack(self.vectors_to(self._params, *p.unbind(0)))
 
     @property
     def num_segments(self) -> int:
@@ -188,8 +184,8 @@ class WallTable:
         self, p: Tensor, reach: Tensor, slack: float, envs: Tensor | None = None
     ) -> Tensor:
         """:meth:`near` from distances taken now, for sub-envs ``envs`` (all when None)."""
-        params = self._params[..., 0, :] if envs is None else self._params[..., 0, :][..., envs]
-        wx, wy = self.vectors_to(params[:, :, None], p[0], p[1])  # [S, n, m]
+        params = self._params if envs is None else self._params.index_select(3, envs)
+        wx, wy = self.vectors_to(params, p[0], p[1])  # [S, n, m]
         bound = (reach + slack) ** 2 * (1 + 1e-4)
         return (wx * wx).add_(wy * wy).lt(bound)
 
