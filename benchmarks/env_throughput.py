@@ -9,6 +9,7 @@ steps, after a warm-up, with random actions drawn beforehand.
     python benchmarks/env_throughput.py --num-envs 1024 --n-robots 5 --repeats 9
     python benchmarks/env_throughput.py --safety brake --no-vmas   # with the braking layer
     python benchmarks/env_throughput.py --layer-cost --threads 1  # what the braking layer costs
+    python benchmarks/env_throughput.py --interleaved --threads 1 --n-robots 5  # against VMAS
 
 ``--layer-cost`` reports instead, per team (``--teams``, default a wedge of 5 and a line of 9)
 and ``--num-envs`` (default 1024), what the braking layer costs per ``CorridorFormationSim.step``
@@ -52,13 +53,12 @@ def _time_blocks(step, steps: int, repeats: int, warmup: int) -> float:
     return statistics.median(blocks)
 
 
-def _measure(kind: str, num_envs: int, n_robots: int, args: dict, out) -> None:
-    sys.path.insert(0, str(ROOT))
+def _stepper(kind: str, num_envs: int, n_robots: int, args: dict):
+    """A function ``step(i)`` that steps ``kind`` (``sim``, ``torchrl`` or ``vmas``) once with
+    the ``i``-th of a pool of random actions drawn beforehand."""
     import torch
 
-    torch.set_num_threads(args["threads"])
     device = torch.device(args["device"])
-    base = _rss_mb()
     gen = torch.Generator().manual_seed(0)
     pool = 16
     if kind == "vmas":
@@ -110,6 +110,17 @@ def _measure(kind: str, num_envs: int, n_robots: int, args: dict, out) -> None:
                 # As in a rollout: the input holds no "next" (step_mdp drops it).
                 env.step(tds[i % pool]).del_("next")
 
+    return step
+
+
+def _measure(kind: str, num_envs: int, n_robots: int, args: dict, out) -> None:
+    sys.path.insert(0, str(ROOT))
+    import torch
+
+    torch.set_num_threads(args["threads"])
+    device = torch.device(args["device"])
+    base = _rss_mb()
+    step = _stepper(kind, num_envs, n_robots, args)
     if device.type == "cuda":
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
@@ -273,6 +284,48 @@ def run(kind: str, num_envs: int, n_robots: int, args: dict) -> tuple[float, flo
     return result
 
 
+def interleaved(a: argparse.Namespace) -> None:
+    """``--interleaved``: per ``--num-envs`` and ``--n-robots``, the TorchRL env (wedge,
+    ``narrowing``) and VMAS ``navigation`` (5 agents) built in this process and stepped in
+    turn, one block of ``--steps`` steps each (A, B, A, B, ...), so that both see the same load;
+    the medians and the median of the block pairs' ratios."""
+    sys.path.insert(0, str(ROOT))
+    import torch
+
+    torch.set_num_threads(a.threads)
+    args = vars(a)
+    print(
+        f"# env_throughput --interleaved  python {platform.python_version()}  torch "
+        f"{torch.__version__}  device {a.device}  threads {a.threads}  safety {a.safety}  "
+        f"{a.repeats} block pairs of {a.steps} steps (medians)"
+    )
+    print(
+        "| n_robots | num_envs | TorchRL env-steps/s | VMAS navigation (5 agents) env-steps/s "
+        "| ratio of medians | median of block ratios (range) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for n in a.n_robots:
+        for B in a.num_envs:
+            ours, theirs = _stepper("env", B, n, args), _stepper("vmas", B, 5, args)
+            for step in (ours, theirs):
+                for i in range(a.warmup):
+                    step(i)
+            blocks: dict[str, list[float]] = {"ours": [], "vmas": []}
+            for _ in range(a.repeats):
+                for name, step in (("ours", ours), ("vmas", theirs)):
+                    t0 = time.perf_counter()
+                    for i in range(a.steps):
+                        step(i)
+                    blocks[name].append((time.perf_counter() - t0) / a.steps)
+            ratios = sorted(v / o for o, v in zip(blocks["ours"], blocks["vmas"], strict=True))
+            o_med, v_med = (statistics.median(blocks[k]) for k in ("ours", "vmas"))
+            print(
+                f"| {n} | {B} | {B / o_med:,.0f} | {B / v_med:,.0f} | {v_med / o_med:.1f}x | "
+                f"{statistics.median(ratios):.1f}x ({ratios[0]:.1f}–{ratios[-1]:.1f}) |",
+                flush=True,
+            )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument(
@@ -291,7 +344,16 @@ def main() -> None:
     p.add_argument("--corridor", default="random", help="with --layer-cost")
     p.add_argument("--commands", default="diagonal", choices=["diagonal", "random"])
     p.add_argument("--reset-share", type=float, default=0.0, help="with --layer-cost")
+    p.add_argument(
+        "--interleaved",
+        action="store_true",
+        help="the TorchRL env against VMAS in one process, blocks in turn",
+    )
     a = p.parse_args()
+    if a.interleaved:
+        a.num_envs = a.num_envs or [1024, 4096]
+        interleaved(a)
+        return
     if a.layer_cost:
         a.num_envs = a.num_envs or [1024]
         layer_cost(a)

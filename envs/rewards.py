@@ -293,7 +293,11 @@ def smooth(velocity: Tensor, previous: Tensor, max_dv: float) -> Tensor:
     """``−‖v_t − v_{t−1}‖ / (a_max·dt)`` ``[n, B]`` for the velocities ``[2, n, B]`` after and
     before the step: 0 for a robot that keeps its velocity, −1 for one that changes it as fast
     as its drive allows (``max_dv = a_max·dt``)."""
-    return (velocity - previous).norm(dim=0).div_(max_dv).neg_()
+    # sqrt(dx² + dy²) elementwise: torch's norm over the leading (outermost) dim of the
+    # [2, n, B] layout reduces with a strided kernel 20-25× slower (5 ms of a 31 ms step at 1,024
+    # sub-envs); the two agree to 1 ulp (torch's norm itself differs by layout).
+    dx, dy = (velocity - previous).unbind(0)
+    return torch.addcmul(dx * dx, dy, dy).sqrt_().div_(max_dv).neg_()
 
 
 def weighted_sum(terms: dict[str, Tensor], weights: dict[str, float]) -> Tensor:

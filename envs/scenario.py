@@ -480,7 +480,7 @@ class CorridorFormationSim:
         if not math.isfinite(float(action.sum())) and not bool(torch.isfinite(action).all()):
             raise ValueError("action contains NaN or inf")
         # The physics is not differentiable: a policy's output may carry a graph, drop it.
-        a = action.detach().to(self.device, torch.float32).permute(2, 1, 0)
+        a = action.detach().to(self.device, torch.float32).permute(2, 1, 0).contiguous()
         # Out of place: `a` may share the caller's storage (an action built from sim state).
         return a * clip_scale(a, self.cfg.v_max)
 
