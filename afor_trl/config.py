@@ -32,6 +32,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
 from afor_trl.schemas import (
+    CORRIDOR_TASK,
     MAX_ROBOTS,
     MAX_SEED,
     MAX_TASKS,
@@ -46,6 +47,7 @@ from afor_trl.schemas import (
     LoggerOptions,
     ModelConfig,
     Schedule,
+    TaskConfig,
     TrainConfig,
 )
 from envs.scenario import ScenarioConfig
@@ -67,6 +69,7 @@ __all__ = [
     "LoggerOptions",
     "ModelConfig",
     "Schedule",
+    "TaskConfig",
     "TrainConfig",
     "compose_config",
     "config_dir",
@@ -93,6 +96,18 @@ def _join(value: Any) -> str:
 
 if not OmegaConf.has_resolver("afor_join"):
     OmegaConf.register_new_resolver("afor_join", _join)
+
+
+def _run_name(task: str, formation: Any, corridor: str, n_robots: Any) -> str:
+    """The task part of a run directory's name: ``wedge_random_n3-5-7-9`` on the corridor env,
+    ``vmas-navigation`` on a VMAS scenario."""
+    if task != CORRIDOR_TASK:
+        return task.replace("/", "-")
+    return f"{_join(formation)}_{corridor}_n{_join(n_robots)}"
+
+
+if not OmegaConf.has_resolver("afor_run_name"):
+    OmegaConf.register_new_resolver("afor_run_name", _run_name)
 
 
 def _check(node: DictConfig, path: str) -> None:
@@ -155,6 +170,7 @@ def compose_config(overrides: list[str] | None = None, tool: str | None = None) 
 # changes what a run does takes the value that keeps the stored run's behaviour (e.g.
 # env.waypoints: point, the simulator's; env.eval_safety: null, the training layer).
 OLDER_CONFIG_VALUES: dict[str, Any] = {
+    "task": {"name": "corridor"},
     "threads": 1,
     "logger_options": {"project": "afor_trl", "name": None, "offline": False, "tracking_uri": None},
     "model": {"critic_encoder_cells": None, "critic_latent_dim": None, "critic_head_cells": None},

@@ -160,7 +160,8 @@ def plot_team_sizes(rows: list[dict[str, Any]], cfg: ExperimentsConfig, path: Pa
 
 def plot_learning_curve(history: Sequence[dict[str, float]], path: Path) -> None:
     """A run's metrics rows (``metrics.csv``) against frames: reward, success rates, losses
-    and the validation formation error, saved at ``path``."""
+    and the validation formation error, saved at ``path``; for a ``task=vmas/<scenario>`` run
+    (rows with ``eval/episode_return``), reward, returns, losses and the PPO diagnostics."""
     from matplotlib.figure import Figure
 
     frames = [row["frames"] for row in history]
@@ -183,6 +184,15 @@ def plot_learning_curve(history: Sequence[dict[str, float]], path: Path) -> None
         ("eval smoothness", ("eval/osc_accel", "eval/osc_reversals")),
         ("eval formation error (m)", ("eval/formation_error",)),
     )
+    if any("train/episode_return" in row for row in history):  # a task=vmas/<scenario> run
+        panels = (
+            ("reward per agent-step", ("train/reward",)),
+            ("episode return (mean over agents)", ("train/episode_return", "eval/episode_return")),
+            ("losses (symlog)", ("loss/objective", "loss/critic")),
+            ("policy", ("policy/entropy", "policy/kl_approx", "policy/clip_fraction")),
+            ("value", ("value/explained_variance",)),
+            ("gradient norm", ("optim/grad_norm",)),
+        )
     for ax, (title, names) in zip(axes.flat, panels, strict=True):
         for name in names:
             ax.plot(*series(name), marker="." if name.startswith("eval") else None, label=name)

@@ -54,6 +54,7 @@ __all__ = [
     "LoggerOptions",
     "ModelConfig",
     "Schedule",
+    "TaskConfig",
     "TrainConfig",
 ]
 
@@ -62,6 +63,9 @@ MAX_ROBOTS = 16
 MAX_SEED = 1_000_000
 MAX_TASKS = 64
 RESUME_AUTO = "auto"  # resume=auto: the run directory's own checkpoint, when it has one
+CORRIDOR_TASK = "corridor"  # task=corridor: this project's env, which the other groups configure
+VMAS_TASK = "vmas/"  # task=vmas/<scenario>: a VMAS scenario through TorchRL's VmasEnv
+TASK_MODELS = ("gnn", "mlp")  # task.model: the AFOR / DGNN modules of model/, or MAPPO's MLPs
 
 
 class LoggerKind(Enum):
@@ -469,9 +473,75 @@ class TrainConfig:
 
 
 @dataclass(kw_only=True)
+class TaskConfig:
+    """``task/``: what a run trains on. ``corridor`` (the default) is this project's
+    corridor-formation env, which ``formation/``, ``corridor/``, ``env/`` and ``n_robots``
+    configure. ``vmas/<scenario>`` (``conf/task/vmas/``) is a VMAS scenario through TorchRL's
+    ``VmasEnv`` (``pip install vmas``), trained by the same PPO loop with the ``model/`` modules
+    (``model=gnn``) or MAPPO's multi-agent MLPs (``model=mlp``); the scenario's own reward, and
+    ``formation``, ``corridor``, ``env`` and ``n_robots`` unused (docs/vmas.md)."""
+
+    name: str  # corridor | vmas/<scenario>
+    scenario: str | None = None  # vmas: the scenario's name (vmas.scenarios)
+    scenario_kwargs: dict[str, Any] = field(default_factory=dict)  # vmas: the scenario's kwargs
+    max_steps: int | None = None  # vmas: steps per episode
+    model: str | None = None  # vmas: gnn | mlp
+    # vmas, model=gnn: the observation features [start, stop) that hold each agent's position,
+    # from which the message-passing graph is built (radius model.comm_radius, scenario units)
+    position_slice: list[int] | None = None
+    mlp_cells: int | None = None  # vmas, model=mlp: width of the two hidden layers (Tanh)
+    centralised_critic: bool | None = None  # vmas, model=mlp: MAPPO (true) or IPPO (false)
+
+    def __post_init__(self) -> None:
+        vmas_keys = ("scenario", "max_steps", "model", "position_slice", "mlp_cells")
+        if self.name == CORRIDOR_TASK:
+            given = [k for k in vmas_keys if getattr(self, k) is not None]
+            if given or self.scenario_kwargs or self.centralised_critic is not None:
+                raise ValueError(
+                    f"{', '.join(given) or 'scenario_kwargs'} is for task=vmas/<scenario> only"
+                )
+            return
+        if not self.name.startswith(VMAS_TASK):
+            raise ValueError(
+                f"name must be {CORRIDOR_TASK!r} or '{VMAS_TASK}<scenario>', got {self.name!r}"
+            )
+        if importlib.util.find_spec("vmas") is None:
+            raise ValueError(f"task={self.name} needs the vmas package: pip install vmas")
+        import vmas
+
+        known = [*vmas.scenarios, *vmas.mpe_scenarios, *vmas.debug_scenarios]
+        if self.scenario not in known:
+            raise ValueError(
+                f"scenario must be one of VMAS's scenarios ({', '.join(vmas.scenarios)}; or "
+                f"its MPE and debug ones), got {self.scenario!r}"
+            )
+        if self.model not in TASK_MODELS:
+            raise ValueError(f"model must be one of {list(TASK_MODELS)}, got {self.model!r}")
+        if not (isinstance(self.max_steps, int) and self.max_steps > 0):
+            raise ValueError(f"max_steps must be an integer > 0, got {self.max_steps!r}")
+        if self.model == "gnn":
+            ps = self.position_slice
+            if ps is None or len(ps) != 2 or not 0 <= ps[0] < ps[1] or ps[1] - ps[0] != 2:
+                raise ValueError(
+                    f"position_slice must be [start, start + 2], the observation features "
+                    f"holding each agent's 2-D position, got {ps}"
+                )
+        else:
+            if not (isinstance(self.mlp_cells, int) and self.mlp_cells > 0):
+                raise ValueError(f"mlp_cells must be an integer > 0, got {self.mlp_cells!r}")
+            if self.centralised_critic is None:
+                raise ValueError("centralised_critic must be true (MAPPO) or false (IPPO)")
+
+    @property
+    def is_vmas(self) -> bool:
+        return self.name.startswith(VMAS_TASK)
+
+
+@dataclass(kw_only=True)
 class Config:
     """The whole training config: ``conf/config.yaml`` with its groups."""
 
+    task: TaskConfig
     formation: FormationConfig
     corridor: CorridorConfig
     algo: AlgoConfig
@@ -514,7 +584,12 @@ class Config:
             )
         if self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
-        tasks = len(self.tasks)
+        if self.task.is_vmas and self.train.teacher is not None:
+            raise ValueError(
+                f"train.teacher={self.train.teacher} drives the corridor env's robots; "
+                f"task={self.task.name} has no teacher (train.teacher=null)"
+            )
+        tasks = len(self.tasks) if not self.task.is_vmas else 1
         if tasks > MAX_TASKS:
             raise ValueError(
                 f"{tasks} formation × team-size tasks; at most {MAX_TASKS} train together"

@@ -7,6 +7,7 @@ paper §III-B).
     python -m afor_trl.train train=smoke env.max_steps=50       # two tiny iterations
     python -m afor_trl.train -m formation=circle,wedge,line seed=0,1
     python -m afor_trl.train resume=outputs/<run>/checkpoint.pt <the run's overrides>
+    python -m afor_trl.train task=vmas/navigation  # a VMAS scenario (afor_trl.vmas_task)
 
 :func:`train` reads top to bottom, as TorchRL's ``sota-implementations/multiagent/mappo_ippo.py``:
 env → modules → loss → collector → for each batch: GAE into the replay buffers, epochs of
@@ -80,6 +81,7 @@ from afor_trl.tasks import (
     task_objects,
     validate_policy,
 )
+from afor_trl.vmas_task import train_vmas
 from envs import REWARD_TERMS
 
 # The PPO pieces and the tasks are importable from here as well, where scripts found them.
@@ -164,6 +166,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict[str, float]:
     threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
     try:
+        if config.task.is_vmas:
+            return train_vmas(config, config_dict, run_dir, started)
         return _train(config, config_dict, run_dir, device, tc, started)
     finally:
         torch.set_num_threads(threads)

@@ -8,6 +8,7 @@
 #   python -m afor_trl.train hydra.run.dir=outputs/slurm/${oc.env:SLURM_JOB_ID}  # requeue-safe
 defaults:
   - config_schema
+  - task: corridor
   - formation: wedge
   - corridor: random
   - algo: afor
@@ -35,7 +36,7 @@ logger_options:
 
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}_${afor_join:${formation.name}}_${corridor.name}_n${afor_join:${n_robots}}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}_${afor_run_name:${task.name},${formation.name},${corridor.name},${n_robots}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}

@@ -396,4 +396,11 @@ def test_list_keys_make_readable_run_directory_names():
     # as Hydra resolves the run directory: the resolver gets a ListConfig
     names = OmegaConf.create({"n_robots": [3, 5, 7], "dir": "n${afor_join:${n_robots}}"})
     assert names.dir == "n3-5-7"
-    assert "${afor_join:${n_robots}}" in (config_dir() / "config.yaml").read_text()
+    # The run directory's task part, as conf/config.yaml names it.
+    run_dir = "${afor_run_name:${task.name},${formation.name},${corridor.name},${n_robots}}"
+    assert run_dir in (config_dir() / "config.yaml").read_text()
+    base = {"formation": {"name": ["circle", "line"]}, "corridor": {"name": "random"}}
+    corridor = OmegaConf.create({**base, "task": {"name": "corridor"}, "n_robots": [3, 5]})
+    vmas = OmegaConf.create({**base, "task": {"name": "vmas/navigation"}, "n_robots": 5})
+    assert OmegaConf.create({**corridor, "dir": run_dir}).dir == "circle-line_random_n3-5"
+    assert OmegaConf.create({**vmas, "dir": run_dir}).dir == "vmas-navigation"

@@ -1,0 +1,95 @@
+"""The table and curves of results/vmas.md from finished runs: this trainer's
+(``python -m afor_trl.train task=vmas/<scenario> seed=<k>
+hydra.run.dir=DIR/<name>_<scenario>_s<k>``) and TorchRL's MAPPO recipe's
+(``benchmarks/vmas_mappo.py --out DIR/mappo_<scenario>_s<k>``).
+
+    python benchmarks/vmas_report.py DIR --scenario navigation --plot results/vmas_navigation.png
+
+For each setup (the run directories' name before ``_<scenario>_s<k>``) it prints the seeds, the
+test return of each seed's tested policy (200 test-split episodes) with the mean and a two-stage
+bootstrap 95 % interval over seeds and episodes, the last validation return, and the training
+wall time (median over seeds, evaluations included, the end-of-run test not); the plot has the
+validation return against frames and against wall time, one line per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+
+from afor_trl.metrics import bootstrap_ci
+
+
+def read_rows(run: Path) -> list[dict[str, float]]:
+    with open(run / "metrics.csv", newline="") as f:
+        return [
+            {k: float(v) for k, v in row.items() if v not in ("", None)}
+            for row in csv.DictReader(f)
+        ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path)
+    parser.add_argument("--scenario", default="navigation")
+    parser.add_argument("--plot", type=Path)
+    args = parser.parse_args()
+    setups: dict[str, list[Path]] = defaultdict(list)
+    for run in sorted(args.runs.glob(f"*_{args.scenario}_s[0-9]")):
+        if (run / "test_metrics.json").is_file():
+            setups[run.name.rsplit(f"_{args.scenario}_s", 1)[0]].append(run)
+    print(f"VMAS `{args.scenario}`: test return (mean over agents, sum over the episode)\n")
+    print(
+        "| setup | seeds | test return per seed | mean [95 % interval] | last validation "
+        "return | training wall time (median) |"
+    )
+    print("|---|---|---|---|---|---|")
+    curves = {}
+    for name, runs in setups.items():
+        tests = [json.loads((r / "test_metrics.json").read_text()) for r in runs]
+        rows = [read_rows(r) for r in runs]
+        returns = torch.tensor([t["returns"] for t in tests])
+        mean, (low, high) = bootstrap_ci(returns)
+        last = [
+            next(r["eval/episode_return"] for r in reversed(rs) if "eval/episode_return" in r)
+            for rs in rows
+        ]
+        wall = statistics.median(rs[-1]["time/elapsed_s"] for rs in rows)
+        per_seed = ", ".join(f"{t['return']:.2f}" for t in tests)
+        print(
+            f"| {name} | {len(runs)} | {per_seed} | {mean:.2f} [{low:.2f}, {high:.2f}] | "
+            f"{statistics.mean(last):.2f} | {wall / 60:.1f} min |"
+        )
+        curves[name] = rows
+    if args.plot:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(11, 4))
+        by_frames, by_time = fig.subplots(1, 2, sharey=True)
+        for (name, rows), colour in zip(curves.items(), ("C0", "C1", "C2", "C3"), strict=False):
+            for k, rs in enumerate(rows):
+                evals = [r for r in rs if "eval/episode_return" in r]
+                y = [r["eval/episode_return"] for r in evals]
+                label = name if k == 0 else None
+                by_frames.plot([r["frames"] for r in evals], y, color=colour, label=label)
+                by_time.plot([r["time/elapsed_s"] / 60 for r in evals], y, color=colour)
+        by_frames.set_xlabel("frames")
+        by_time.set_xlabel("wall time (min)")
+        by_frames.set_ylabel("validation return")
+        by_frames.legend()
+        for ax in (by_frames, by_time):
+            ax.grid(alpha=0.3)
+        fig.suptitle(f"VMAS {args.scenario}: validation return, one line per training seed")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=100)
+        print(f"\n{args.plot}")
+
+
+if __name__ == "__main__":
+    main()
