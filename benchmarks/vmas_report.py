@@ -7,8 +7,9 @@ hydra.run.dir=DIR/<name>_<scenario>_s<k>``) and TorchRL's MAPPO recipe's
 
 For each setup (the run directories' name before ``_<scenario>_s<k>``) it prints the seeds, the
 test return of each seed's tested policy (200 test-split episodes) with the mean and a two-stage
-bootstrap 95 % interval over seeds and episodes, the last validation return, and the training
-wall time (median over seeds, evaluations included, the end-of-run test not); the plot has the
+bootstrap 95 % interval over seeds and episodes, the last validation return, the validation
+return each seed had reached within the quickest setup's wall time, and the training wall time
+(median over seeds, evaluations included, the end-of-run test not); the plot has the
 validation return against frames and against wall time, one line per seed.
 """
 
@@ -45,26 +46,36 @@ def main() -> None:
         if (run / "test_metrics.json").is_file():
             setups[run.name.rsplit(f"_{args.scenario}_s", 1)[0]].append(run)
     print(f"VMAS `{args.scenario}`: test return (mean over agents, sum over the episode)\n")
+    done = {name: runs for name, runs in setups.items()}
+    rows_of = {name: [read_rows(r) for r in runs] for name, runs in done.items()}
+    walls = {
+        name: statistics.median(rs[-1]["time/elapsed_s"] for rs in rows)
+        for name, rows in rows_of.items()
+    }
+    budget = min(walls.values(), default=0.0)  # the quickest setup's wall time
     print(
         "| setup | seeds | test return per seed | mean [95 % interval] | last validation "
-        "return | training wall time (median) |"
+        f"return | validation return at {budget / 60:.1f} min | training wall time (median) |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     curves = {}
-    for name, runs in setups.items():
+    for name, runs in done.items():
         tests = [json.loads((r / "test_metrics.json").read_text()) for r in runs]
-        rows = [read_rows(r) for r in runs]
+        rows = rows_of[name]
         returns = torch.tensor([t["returns"] for t in tests])
         mean, (low, high) = bootstrap_ci(returns)
-        last = [
-            next(r["eval/episode_return"] for r in reversed(rs) if "eval/episode_return" in r)
-            for rs in rows
+        evals = [[r for r in rs if "eval/episode_return" in r] for rs in rows]
+        last = statistics.mean(e[-1]["eval/episode_return"] for e in evals)
+        # The last validation each seed had reached by the quickest setup's wall time.
+        by_budget = [
+            [r["eval/episode_return"] for r in e if r["time/elapsed_s"] <= budget] for e in evals
         ]
-        wall = statistics.median(rs[-1]["time/elapsed_s"] for rs in rows)
+        at_budget = statistics.mean(v[-1] for v in by_budget if v) if any(by_budget) else None
         per_seed = ", ".join(f"{t['return']:.2f}" for t in tests)
+        at_text = f"{at_budget:.2f}" if at_budget is not None else "–"
         print(
             f"| {name} | {len(runs)} | {per_seed} | {mean:.2f} [{low:.2f}, {high:.2f}] | "
-            f"{statistics.mean(last):.2f} | {wall / 60:.1f} min |"
+            f"{last:.2f} | {at_text} | {walls[name] / 60:.1f} min |"
         )
         curves[name] = rows
     if args.plot:
