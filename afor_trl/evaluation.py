@@ -76,6 +76,7 @@ __all__ = [
     "formation_arg",
     "formation_template",
     "load_method",
+    "refuse_vmas_policy",
     "make_env",
     "policy_method",
     "run_test_cells",
@@ -249,6 +250,17 @@ def _actor(config: Config, state: dict) -> nn.Module:
 _SEED_KEYS = ("seed", *RESUME_MAY_DIFFER)
 
 
+def refuse_vmas_policy(config: Config, path: str | Path) -> None:
+    """Raises ``ConfigError`` for a policy trained on a VMAS scenario (``task=vmas/...``): the
+    corridor evaluation, experiments and export do not apply to it; its run's own test
+    (``test_metrics.json``) scores it."""
+    if config.task.is_vmas:
+        raise ConfigError(
+            f"{path} was trained on task={config.task.name}: evaluation, experiments and export "
+            "take corridor policies; a VMAS run scores its policy in its own test_metrics.json"
+        )
+
+
 def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
     """The policies of ``paths`` (the training seeds of one setting).
 
@@ -261,6 +273,7 @@ def load_method(paths: Sequence[str | Path], device: str = "cpu") -> Method:
     for path in paths:
         state = load_policy(path, device)
         config = validate(config_with_overrides(state["config"], [f"device={device}"]))
+        refuse_vmas_policy(config, path)
         # A key added after a file was written counts as its default (what its version did).
         stored = {**_flatten(stored_config_defaults()), **_flatten(state["config"])}
         flat = {k: v for k, v in stored.items() if k not in _SEED_KEYS}

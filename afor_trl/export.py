@@ -42,7 +42,7 @@ from torchrl.modules import ProbabilisticActor
 from afor_trl.checkpoint import load_policy
 from afor_trl.config import Config, ConfigError, config_with_overrides, validate
 from afor_trl.env import CorridorFormationEnv
-from afor_trl.evaluation import formation_template, make_env, split_seed
+from afor_trl.evaluation import formation_template, make_env, refuse_vmas_policy, split_seed
 from afor_trl.modules import AFORNetwork, deterministic_action, make_afor_actor_critic
 from envs.batched import SELF_PAIR
 from envs.braking import BRAKING_ROUNDS
@@ -237,6 +237,7 @@ def _load_actor(
     and its actor, in eval mode."""
     state = load_policy(checkpoint, "cpu")
     config = validate(config_with_overrides(state["config"], ["device=cpu"])).executed()
+    refuse_vmas_policy(config, checkpoint)
     env = make_env(config, 1, 0)
     actor, _ = make_afor_actor_critic(env, **dataclasses.asdict(config.model))
     actor.load_state_dict(state["actor"])

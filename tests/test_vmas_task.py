@@ -124,3 +124,16 @@ def test_vmas_resume_refuses_another_model(tmp_path: Path) -> None:
     train(compose_config([*TINY, "train.test_episodes=0"]), tmp_path)
     with pytest.raises(ConfigError, match="task.model: checkpoint 'gnn', this run 'mlp'"):
         train(compose_config([*TINY, "task.model=mlp"]), tmp_path)
+
+
+def test_corridor_tools_refuse_a_vmas_policy(tmp_path: Path) -> None:
+    from afor_trl.evaluation import load_method
+    from afor_trl.export import export_policy
+
+    train(compose_config([*TINY, "train.test_episodes=0"]), tmp_path)
+    policy = tmp_path / "best_checkpoint.pt"
+    with pytest.raises(ConfigError, match="trained on task=vmas/navigation"):
+        load_method([policy])
+    with pytest.raises(ConfigError, match="trained on task=vmas/navigation"):
+        export_policy(policy, tmp_path / "exported")
+    assert not (tmp_path / "exported").exists()
