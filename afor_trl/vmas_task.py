@@ -69,6 +69,7 @@ __all__ = [
     "RETURN_METRICS",
     "ended_returns",
     "episode_returns",
+    "make_mappo_actor_critic",
     "make_vmas_actor_critic",
     "make_vmas_env",
     "train_vmas",
@@ -131,20 +132,33 @@ def make_vmas_actor_critic(env: EnvBase, config: Config) -> tuple[ProbabilisticA
             position_slice=slice(start, stop),
             device=config.device,
         )
+    return make_mappo_actor_critic(env, task.mlp_cells, task.centralised_critic, config.device)
+
+
+def make_mappo_actor_critic(
+    env: EnvBase,
+    num_cells: int = 256,
+    centralised_critic: bool = True,
+    device: torch.device | str | None = None,
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """MAPPO's actor and critic, as TorchRL's ``mappo_ippo.py`` builds them for a multi-agent
+    env with the group ``"agents"``: a shared-parameter MultiAgentMLP actor (two ``num_cells``
+    Tanh layers) with a TanhNormal policy in the action bounds, and a MultiAgentMLP critic of
+    the same widths that reads every agent's observation when ``centralised_critic`` (MAPPO;
+    IPPO otherwise), writing ``("agents", "state_value")``."""
     observation_dim = env.observation_spec["agents", "observation"].shape[-1]
     action_spec = env.full_action_spec_unbatched[env.action_key]
-    n_agents = action_spec.shape[-2]
 
     def mlp(outputs: int, centralised: bool) -> MultiAgentMLP:
         return MultiAgentMLP(
             n_agent_inputs=observation_dim,
             n_agent_outputs=outputs,
-            n_agents=n_agents,
+            n_agents=action_spec.shape[-2],
             centralised=centralised,
             share_params=True,
-            device=config.device,
+            device=device,
             depth=2,
-            num_cells=task.mlp_cells,
+            num_cells=num_cells,
             activation_class=nn.Tanh,
         )
 
@@ -162,7 +176,7 @@ def make_vmas_actor_critic(env: EnvBase, config: Config) -> tuple[ProbabilisticA
         return_log_prob=True,
     )
     critic = ValueOperator(
-        mlp(1, task.centralised_critic),
+        mlp(1, centralised_critic),
         in_keys=[("agents", "observation")],
         out_keys=[("agents", "state_value")],
     )

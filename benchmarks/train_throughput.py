@@ -24,13 +24,12 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import EnvBase
-from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss
 
 from afor_trl.config import TrainConfig, compose_config, validate
@@ -43,6 +42,7 @@ from afor_trl.train import (
     make_optimizer,
     optimizer_step,
 )
+from afor_trl.vmas_task import make_mappo_actor_critic
 
 # TorchRL's MAPPO recipe's PPO shape; the AFOR modules and features are the shipped
 # defaults (conf/model/gnn.yaml, conf/env/default.yaml) unless --wide pins the 128-wide modules and
@@ -166,37 +166,7 @@ def vmas_mappo_setup(tc: TrainConfig) -> tuple[EnvBase, ProbabilisticActor, nn.M
         seed=0,
         n_agents=VMAS_AGENTS,
     )
-    obs_dim = env.observation_spec["agents", "observation"].shape[-1]
-    action_spec = env.full_action_spec_unbatched[env.action_key]
-
-    def mlp(n_outputs: int, centralised: bool) -> MultiAgentMLP:
-        return MultiAgentMLP(
-            n_agent_inputs=obs_dim,
-            n_agent_outputs=n_outputs,
-            n_agents=VMAS_AGENTS,
-            centralised=centralised,
-            share_params=True,
-            depth=2,
-            num_cells=MAPPO_CELLS,
-            activation_class=nn.Tanh,
-        )
-
-    actor = ProbabilisticActor(
-        module=TensorDictModule(
-            nn.Sequential(mlp(2 * action_spec.shape[-1], False), NormalParamExtractor()),
-            in_keys=[("agents", "observation")],
-            out_keys=[("agents", "loc"), ("agents", "scale")],
-        ),
-        spec=action_spec,
-        in_keys=[("agents", "loc"), ("agents", "scale")],
-        out_keys=[env.action_key],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        return_log_prob=True,
-    )
-    critic = ValueOperator(
-        mlp(1, True), in_keys=[("agents", "observation")], out_keys=[("agents", "state_value")]
-    )
+    actor, critic = make_mappo_actor_critic(env, MAPPO_CELLS)
     return env, actor, critic
 
 

@@ -29,18 +29,20 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
-from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.envs.libs.vmas import VmasEnv
-from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from afor_trl.evaluation import split_seed
-from afor_trl.vmas_task import EPISODE_RETURN_KEY, ended_returns, rollout_returns
+from afor_trl.vmas_task import (
+    EPISODE_RETURN_KEY,
+    ended_returns,
+    make_mappo_actor_critic,
+    rollout_returns,
+)
 
 RECIPE = {
     "max_steps": 100,
@@ -68,19 +70,6 @@ def make_env(scenario: str, num_envs: int, seed: int, kwargs: dict) -> Transform
         **kwargs,
     )
     return TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[EPISODE_RETURN_KEY]))
-
-
-def mlp(env: TransformedEnv, outputs: int, centralised: bool) -> MultiAgentMLP:
-    return MultiAgentMLP(
-        n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
-        n_agent_outputs=outputs,
-        n_agents=env.n_agents,
-        centralised=centralised,
-        share_params=True,
-        depth=2,
-        num_cells=RECIPE["num_cells"],
-        activation_class=nn.Tanh,
-    )
 
 
 def expand_done(batch):
@@ -121,21 +110,7 @@ def main() -> None:
     eval_env = make_env(
         args.scenario, args.eval_episodes, split_seed("validation", args.seed), kwargs
     )
-    action_spec = env.full_action_spec_unbatched[env.action_key]
-    actor = ProbabilisticActor(
-        module=TensorDictModule(
-            nn.Sequential(mlp(env, 2 * action_spec.shape[-1], False), NormalParamExtractor()),
-            in_keys=[("agents", "observation")],
-            out_keys=[("agents", "loc"), ("agents", "scale")],
-        ),
-        spec=action_spec,
-        in_keys=[("agents", "loc"), ("agents", "scale")],
-        out_keys=[env.action_key],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        return_log_prob=True,
-    )
-    critic = ValueOperator(mlp(env, 1, True), in_keys=[("agents", "observation")])
+    actor, critic = make_mappo_actor_critic(env, RECIPE["num_cells"], centralised_critic=True)
     iterations = math.ceil(args.frames / fpb)
     collector = Collector(
         env,
@@ -160,6 +135,7 @@ def main() -> None:
     loss_module.set_keys(
         reward=env.reward_key,
         action=env.action_key,
+        value=("agents", "state_value"),
         done=("agents", "done"),
         terminated=("agents", "terminated"),
     )
