@@ -56,6 +56,7 @@ METRICS = (
     "eval/formation_score",  # afor_trl.selection.formation_score
 )
 METRICS_FILE = "metrics.csv"
+TEST_METRICS_NAME = "test_metrics.json"  # a run's end-of-run test of best_checkpoint.pt
 LEARNING_CURVE_FILE = "learning_curve.png"
 
 

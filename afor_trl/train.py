@@ -71,7 +71,7 @@ from afor_trl.ppo import (
     ppo_update,
 )
 from afor_trl.reports import write_rows
-from afor_trl.run_log import RunLog
+from afor_trl.run_log import TEST_METRICS_NAME, RunLog
 from afor_trl.selection import selection_score
 from afor_trl.tasks import (
     Task,
@@ -108,7 +108,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-TEST_METRICS_NAME = "test_metrics.json"  # the end-of-run test of best_checkpoint.pt
 EXIT_BAD_CONFIG = 2  # as argparse: the command line is wrong
 EXIT_INTERRUPTED = 130  # the shell's code for a process ended by Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # ended by SIGTERM (128 + 15), after its checkpoint

@@ -63,7 +63,7 @@ from afor_trl.ppo import (
     make_scheduler,
     ppo_update,
 )
-from afor_trl.run_log import RunLog
+from afor_trl.run_log import TEST_METRICS_NAME, RunLog
 
 __all__ = [
     "RETURN_METRICS",
@@ -80,7 +80,6 @@ log = logging.getLogger(__name__)
 EPISODE_RETURN_KEY = ("agents", "episode_reward")  # RewardSum's running sum per agent
 # The columns a VMAS run adds to metrics.csv (afor_trl.run_log.METRICS' corridor ones stay empty).
 RETURN_METRICS = ("train/episode_return", "eval/episode_return", "eval/episode_return_std")
-TEST_METRICS_NAME = "test_metrics.json"
 
 
 def make_vmas_env(config: Config, num_envs: int, seed: int) -> TransformedEnv:
