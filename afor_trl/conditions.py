@@ -166,6 +166,12 @@ class Condition:
             config.env.safety = self.safety
         return config
 
+    @property
+    def wraps_policy(self) -> bool:
+        """Whether :meth:`policy` wraps a learned policy (decentralised or perturbed execution):
+        otherwise the policy runs as it is, reading nothing but its TensorDict."""
+        return self.communication is not None or self.perturbation.active
+
     def policy(self, policy, env: CorridorFormationEnv, learned: bool):
         """``policy`` executed under this condition in ``env`` (decentralised execution
         applies to learned policies only: a scripted controller has no messages)."""

@@ -68,13 +68,27 @@ class CorridorFormationEnv(EnvBase):
     ) -> None:
         if teacher is not None and teacher not in SCRIPTED:
             raise ValueError(f"teacher must be one of {sorted(SCRIPTED)} or None, got {teacher!r}")
-        self.sim = CorridorFormationSim(
-            num_envs, n_robots, formation, corridor, device=device, seed=seed, **options
-        )
-        super().__init__(batch_size=torch.Size([num_envs]), device=device)
-        self.n_robots = n_robots
+        sim = options.pop("_sim", None)
+        if sim is None:
+            sim = CorridorFormationSim(
+                num_envs, n_robots, formation, corridor, device=device, seed=seed, **options
+            )
+        self.sim = sim
+        super().__init__(batch_size=torch.Size([sim.num_envs]), device=sim.device)
+        self.n_robots = sim.n
         self.teacher = None if teacher is None else SCRIPTED[teacher]()
         self._make_specs()
+
+    @classmethod
+    def from_sim(
+        cls, sim: CorridorFormationSim, teacher: str | None = None
+    ) -> CorridorFormationEnv:
+        """The env over an existing simulator ``sim`` in its current state (e.g. one made by
+        :meth:`~envs.scenario.CorridorFormationSim.concatenate`); :meth:`observe` gives its
+        current TensorDict without a reset."""
+        if not isinstance(sim, CorridorFormationSim):
+            raise ValueError(f"sim must be a CorridorFormationSim, got {type(sim).__name__}")
+        return cls(teacher=teacher, _sim=sim)
 
     def _make_specs(self) -> None:
         B, n, dev = self.batch_size, self.n_robots, self.device
@@ -149,6 +163,11 @@ class CorridorFormationEnv(EnvBase):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(self.batch_size)
         self.sim.reset(mask)
+        return self.observe()
+
+    def observe(self) -> TensorDictBase:
+        """The TensorDict of the current state, as a reset gives it (not done), without
+        resetting anything."""
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         return self._td(
             {

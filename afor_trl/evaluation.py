@@ -54,7 +54,14 @@ from afor_trl.files import (
     load_corridor_file,
     load_formation_file,
 )
-from afor_trl.metrics import CFI_DELTAS, Episodes, bootstrap_ci, collect_episodes, episode_scores
+from afor_trl.metrics import (
+    CFI_DELTAS,
+    Episodes,
+    bootstrap_ci,
+    collect_episodes,
+    collect_many,
+    episode_scores,
+)
 from afor_trl.modules import make_afor_actor_critic
 from envs import CORRIDORS, Corridor, formation_offsets
 from envs.heuristics import SCRIPTED
@@ -73,6 +80,7 @@ __all__ = [
     "episode_seed",
     "evaluate",
     "evaluate_cell",
+    "evaluate_cells",
     "formation_arg",
     "formation_template",
     "load_method",
@@ -341,6 +349,40 @@ def _cell_env(
         ) from None
 
 
+def _cell_seeds(
+    method: Method, cell: tuple[str, str, int], split: str, seed: int, seeding: str
+) -> list[int]:
+    """The episode seed of ``cell`` for each of ``method``'s policies (:func:`evaluate_cell`)."""
+    if seeding not in SEEDINGS:
+        raise ConfigError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
+    if seeding == "run" and not method.actors:
+        raise ConfigError(f"seeding=run needs trained policies; {method.name} has none")
+    if seeding == "shared":
+        return [episode_seed(split, seed, cell[0], cell[2])] * max(len(method.actors), 1)
+    cells = run_test_cells(method.config)
+    if tuple(cell) not in cells:
+        raise ConfigError(f"seeding=run: {tuple(cell)} is not among the runs' test cells {cells}")
+    index = cells.index(tuple(cell)) % MAX_TASKS
+    return [split_seed(split, s, index) for s in method.seeds]
+
+
+def _row(
+    method: Method,
+    cell: tuple[str, str, int],
+    scores: list[dict[str, Tensor]],
+    deltas: Sequence[float],
+    seeds: list[int],
+    seeding: str,
+    condition: Condition,
+    config: Config,
+) -> dict[str, Any]:
+    row = summarise(method, cell, scores, deltas)
+    row["episode_seed"] = seeds[0] if seeding == "shared" else seeds
+    row["condition"] = condition.describe(config)
+    row["safety"], row["drive"] = config.env.safety, config.env.drive
+    return row
+
+
 @torch.no_grad()
 def evaluate_cell(
     method: Method,
@@ -373,23 +415,10 @@ def evaluate_cell(
             ``seeding="run"`` for a scripted controller (it has no training run) or for a
             cell that is not among the run's test cells.
     """
-    if seeding not in SEEDINGS:
-        raise ConfigError(f"seeding must be one of {SEEDINGS}, got {seeding!r}")
-    if seeding == "run" and not method.actors:
-        raise ConfigError(f"seeding=run needs trained policies; {method.name} has none")
+    seeds = _cell_seeds(method, cell, split, seed, seeding)
     condition = condition or Condition()
     config = condition.config(method.config)
     steps = config.env.max_steps if max_steps is None else max_steps
-    if seeding == "shared":
-        seeds = [episode_seed(split, seed, cell[0], cell[2])] * max(len(method.actors), 1)
-    else:
-        cells = run_test_cells(method.config)
-        if tuple(cell) not in cells:
-            raise ConfigError(
-                f"seeding=run: {tuple(cell)} is not among the runs' test cells {cells}"
-            )
-        index = cells.index(tuple(cell)) % MAX_TASKS
-        seeds = [split_seed(split, s, index) for s in method.seeds]
     scores, first, env = [], None, None
     for k, episode_seed_ in enumerate(seeds):
         if env is None or seeds[k] != seeds[k - 1]:
@@ -401,18 +430,69 @@ def evaluate_cell(
         collected = collect_episodes(env, policy, episode_seed_, steps)
         scores.append(episode_scores(collected, deltas))
         first = collected if first is None else first
-    row = summarise(method, cell, scores, deltas)
-    row["episode_seed"] = seeds[0] if seeding == "shared" else seeds
-    row["condition"] = condition.describe(config)
-    row["safety"], row["drive"] = config.env.safety, config.env.drive
-    return row, first
+    return _row(method, cell, scores, deltas, seeds, seeding, condition, config), first
 
 
+@torch.no_grad()
 def evaluate(
     method: Method, cells: Sequence[tuple[str, str, int]], **options: Any
 ) -> list[dict[str, Any]]:
-    """:func:`evaluate_cell` on each of ``cells``: their rows."""
-    return [evaluate_cell(method, cell, **options)[0] for cell in cells]
+    """The rows of :func:`evaluate_cell` on each of ``cells`` (same keyword arguments), the
+    same to the bit (tested), computed batched where the policies allow
+    (:func:`evaluate_cells`)."""
+    return [row for row, _ in evaluate_cells(method, cells, **options)]
+
+
+@torch.no_grad()
+def evaluate_cells(
+    method: Method,
+    cells: Sequence[tuple[str, str, int]],
+    *,
+    episodes: int = 100,
+    seed: int = 0,
+    split: str = "test",
+    deltas: Sequence[float] = CFI_DELTAS,
+    max_steps: int | None = None,
+    condition: Condition | None = None,
+    seeding: str = "shared",
+) -> list[tuple[dict[str, Any], Episodes]]:
+    """:func:`evaluate_cell` on each of ``cells``: its ``(row, episodes)``, the same to the bit
+    (tested), computed batched where the policies allow: a trained policy executed centrally
+    without perturbations steps the cells of one formation, team size and wall-key width as
+    one env, and drops the sub-envs whose episodes have ended
+    (:func:`~afor_trl.metrics.collect_many`). Scripted controllers (which read their env's
+    simulator) and perturbed or decentralised execution are evaluated cell by cell."""
+    options = dict(
+        episodes=episodes,
+        seed=seed,
+        split=split,
+        deltas=deltas,
+        max_steps=max_steps,
+        condition=condition,
+        seeding=seeding,
+    )
+    condition = condition or Condition()
+    if not method.actors or condition.wraps_policy:
+        return [evaluate_cell(method, cell, **options) for cell in cells]
+    config = condition.config(method.config)
+    steps = config.env.max_steps if max_steps is None else max_steps
+    seeds = {i: _cell_seeds(method, cell, split, seed, seeding) for i, cell in enumerate(cells)}
+    scores: dict[int, list] = {i: [] for i in seeds}
+    first: dict[int, Episodes] = {}
+    for k, actor in enumerate(method.actors):
+        envs = []
+        for i, cell in enumerate(cells):
+            env = _cell_env(config, cell, episodes, seeds[i][k])
+            env.set_seed(seeds[i][k])
+            env.reset()
+            envs.append(env)
+        for i, collected in enumerate(collect_many(envs, actor, steps)):
+            scores[i].append(episode_scores(collected, deltas))
+            first.setdefault(i, collected)
+    return [
+        (_row(method, cell, scores[i], deltas, seeds[i], seeding, condition, config), first[i])
+        for i, cell in enumerate(cells)
+    ]
 
 
 def summarise(

@@ -7,7 +7,8 @@
 An experiment is methods × formations × corridors × team sizes × conditions
 (:class:`~afor_trl.conditions.Condition`: the braking layer, the robots' drive, noise, a stalled
 robot, decentralised execution), each cell evaluated by
-:func:`afor_trl.evaluation.evaluate_cell` and reported in one schema. The studies:
+:func:`afor_trl.evaluation.evaluate_cells` (:func:`~afor_trl.evaluation.evaluate_cell` on
+each, batched) and reported in one schema. The studies:
 ``table1`` (the paper's Table I, with its numbers and a verdict on its claims), ``team_sizes``
 (AFOR's wedge at n = 3-9, CFI against δ), ``generalisation`` (the default recipe's policies on
 held-out corridors and team sizes), ``braking_layer`` (every method with and without it),
@@ -71,7 +72,7 @@ from afor_trl.evaluation import (
     SEEDINGS,
     USER,
     Method,
-    evaluate_cell,
+    evaluate_cells,
     load_method,
     scripted_method,
 )
@@ -465,43 +466,57 @@ def _evaluate_all(
 ) -> tuple[list[dict[str, Any]], dict[tuple, Episodes]]:
     """Every cell × method × condition of ``cfg``: the rows, and the first episodes of each
     method and cell (for the figures)."""
-    rows, shown = [], {}
+    # Each method and condition on all its cells at once (evaluate_cells batches them), the
+    # rows then in the order of the loops: corridor, formation, size, method, condition.
+    jobs: dict[tuple, list[tuple[int, tuple[str, str, int]]]] = {}
+    order = 0
     for corridor in cfg.corridors:
         for formation in cfg.formations:
             for n in cfg.sizes:
                 for m in cfg.methods:
-                    if m in SCRIPTED:
-                        method = scripted_method(formation, n, cfg.device, m)
-                    else:
-                        method = methods.get((m, formation))
-                    if method is None:
+                    if m not in SCRIPTED and (m, formation) not in methods:
                         continue
-                    for condition in cfg.condition_of(m):
-                        row, episodes = evaluate_cell(
-                            method,
-                            (corridor, formation, n),
-                            episodes=cfg.episodes,
-                            seed=cfg.seed,
-                            split=cfg.split,
-                            deltas=cfg.deltas,
-                            condition=condition,
-                            seeding=cfg.seeding,
-                        )
-                        if cfg.recipes:
-                            row["recipe"] = next(iter(cfg.recipes))
-                        rows.append(row)
-                        shown.setdefault((m, formation, corridor, n), episodes)
-                        log.info(
-                            "%s %s %s n=%d (%s): SR %.1f, CFI(%g) %.1f",
-                            m,
-                            formation,
-                            corridor,
-                            n,
-                            row["condition"],
-                            row["sr"],
-                            cfg.deltas[0],
-                            row["cfi"][f"{cfg.deltas[0]:g}"],
-                        )
+                    for c, _ in enumerate(cfg.condition_of(m)):
+                        key = (m, formation, n if m in SCRIPTED else None, c)
+                        jobs.setdefault(key, []).append((order, (corridor, formation, n)))
+                        order += 1
+    placed: dict[int, tuple[dict[str, Any], Episodes, tuple]] = {}
+    for (m, formation, n, c), cells in jobs.items():
+        if m in SCRIPTED:
+            method = scripted_method(formation, n, cfg.device, m)
+        else:
+            method = methods[(m, formation)]
+        condition = cfg.condition_of(m)[c]
+        results = evaluate_cells(
+            method,
+            [cell for _, cell in cells],
+            episodes=cfg.episodes,
+            seed=cfg.seed,
+            split=cfg.split,
+            deltas=cfg.deltas,
+            condition=condition,
+            seeding=cfg.seeding,
+        )
+        for (k, (corridor, _, size)), (row, episodes) in zip(cells, results, strict=True):
+            if cfg.recipes:
+                row["recipe"] = next(iter(cfg.recipes))
+            placed[k] = (row, episodes, (m, formation, corridor, size))
+            log.info(
+                "%s %s %s n=%d (%s): SR %.1f, CFI(%g) %.1f",
+                m,
+                formation,
+                corridor,
+                size,
+                row["condition"],
+                row["sr"],
+                cfg.deltas[0],
+                row["cfi"][f"{cfg.deltas[0]:g}"],
+            )
+    rows, shown = [], {}
+    for k in sorted(placed):
+        row, episodes, shown_as = placed[k]
+        rows.append(row)
+        shown.setdefault(shown_as, episodes)
     return rows, shown
 
 

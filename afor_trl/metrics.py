@@ -30,6 +30,7 @@ __all__ = [
     "bootstrap_ci",
     "cfi",
     "collect_episodes",
+    "collect_many",
     "episode_scores",
     "formation_error",
     "free_width",
@@ -39,6 +40,10 @@ __all__ = [
 ]
 
 COLLISION_FLAGS = ("robot_collision_event", "wall_collision_event")
+# The fewest robots (sub-envs × team size) a batched collection steps at once (collect_many):
+# a policy's matrix products over fewer rows may take another kernel and round otherwise
+# (measured: at 5 rows or fewer), which would change the episodes of its last sub-envs.
+MIN_ROWS = 32
 CFI_DELTAS = (0.5, 0.3, 0.1, 0.03)  # m, the paper's Table I
 REVERSAL_DEADBAND = 0.05  # m/s: slower sideways motion has no sign (oscillation())
 
@@ -121,6 +126,7 @@ def cfi(
     radius: float,
     deltas: Sequence[float] = CFI_DELTAS,
     beta: float = 0.5,
+    projected: tuple[Tensor, ...] | None = None,
 ) -> dict[float, Tensor]:
     """The contextual formation integrity of docs/definitions.md §6 of each episode, in [0, 1].
 
@@ -140,6 +146,7 @@ def cfi(
         radius: robot radius ``r``.
         deltas: tolerances ``δ`` (m), each > 0.
         beta: weight of the gap term, in [0, 1].
+        projected: ``corridor.project`` of ``position`` (``[E, T·n]`` each), if already taken.
 
     Returns:
         ``{δ: [E]}``.
@@ -151,7 +158,7 @@ def cfi(
     steps = valid.float().sum(-1)
     if not (steps > 0).all():
         raise ValueError("every episode needs at least one valid step")
-    w, lateral = free_width(corridor, position)
+    w, lateral = free_width(corridor, position, projected)
     lat = (position * lateral.unsqueeze(-2)).sum(-1)  # [E, T, n]
     width = lat.amax(-1) - lat.amin(-1)
     target = torch.clamp(w - 2 * wall_margin(radius), max=template_width(template))
@@ -172,6 +179,7 @@ def oscillation(
     corridor: Corridor,
     dt: float,
     deadband: float = REVERSAL_DEADBAND,
+    lateral: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """The oscillation figures of docs/definitions.md §6 of each episode, from the positions alone.
 
@@ -194,6 +202,8 @@ def oscillation(
         corridor: the ``E`` episodes' corridors.
         dt: the step length (s).
         deadband: the lateral speed below which a robot's sideways motion has no sign.
+        lateral: the corridor's lateral axis at ``position[:, :-1]`` (``corridor.project``'s,
+            ``[E, T·n, 2]``), if already taken.
 
     Returns:
         ``{"osc_accel", "osc_reversals", "path_efficiency"}``, each ``[E]``.
@@ -207,7 +217,8 @@ def oscillation(
     osc_accel = (accel * both).sum(-1) / pairs.clamp_min(1)
     osc_accel = torch.where(pairs > 0, osc_accel, torch.full_like(osc_accel, float("nan")))
 
-    _, _, lateral, _ = corridor.project(position[:, :-1].reshape(E, (T1 - 1) * n, 2))
+    if lateral is None:
+        _, _, lateral, _ = corridor.project(position[:, :-1].reshape(E, (T1 - 1) * n, 2))
     v_lat = (v * lateral.reshape(E, T1 - 1, n, 2)).sum(-1)  # [E, T, n]
     sign = torch.sign(v_lat) * (v_lat.abs() > deadband) * valid.unsqueeze(-1)
     t = torch.arange(T1 - 1, device=position.device).view(1, -1, 1).expand_as(sign)
@@ -243,7 +254,7 @@ class Episodes:
 
     Attributes:
         position: ``[E, T + 1, n, 2]``: the start, then the position after each step (after an
-            episode's end: the next episode's, masked by ``valid``).
+            episode's end: whatever the sub-env did next, masked by ``valid``).
         valid: ``[E, T]`` bool, the steps of each episode.
         success: ``[E, n]`` bool: at the goal at the end, with no collision event in between.
         arrived_at: ``[E, n]`` long: the step at which each robot first reached its goal, or −1.
@@ -294,57 +305,174 @@ def collect_episodes(
 ) -> Episodes:
     """The first episode of every sub-env of a ``CorridorFormationEnv``, with the
     deterministic policy (the mode of its distribution), from episodes fixed by ``seed``. Stops
-    as soon as every sub-env has ended one (at most ``max_steps``, the env's by default). Draws
-    nothing from the global torch RNG."""
-    sim = env.sim
-    max_steps = sim.cfg.max_steps if max_steps is None else max_steps
+    as soon as every sub-env has ended one (at most ``max_steps``, the env's by default); a
+    sub-env whose episode has ended is stepped on, not reset, until then. Draws nothing from
+    the global torch RNG."""
     env.set_seed(seed)
-    td = env.reset()
-    E = sim.num_envs
-    corridor = sim.corridor
+    env.reset()
+    return _collect([env], lambda _: policy, max_steps, compact=False)[0]
+
+
+@torch.no_grad()
+def collect_many(
+    envs: Sequence[EnvBase],
+    actor: Callable[[TensorDictBase], TensorDictBase],
+    max_steps: int | None = None,
+) -> list[Episodes]:
+    """:func:`collect_episodes` of each of ``envs`` (each already seeded and reset: at the start
+    of its episodes) with one ``actor`` that reads nothing but the TensorDict it is given (a
+    trained policy; not one bound to an env's simulator), batched: the envs whose sims are
+    :attr:`~envs.scenario.CorridorFormationSim.batch_exact` and alike (team, formation,
+    options, wall-key width) are stepped as one
+    (:meth:`~envs.scenario.CorridorFormationSim.concatenate`), and the sub-envs whose
+    episodes have ended are dropped from the batch whenever they are half of it, down to
+    :data:`MIN_ROWS` robots; other envs, and envs of fewer robots, are collected one by one.
+    Every episode, and so every score, is the same to the bit as :func:`collect_episodes`
+    gives for that env alone (tested)."""
+    envs = list(envs)
+    out: list[Episodes | None] = [None] * len(envs)
+    groups: list[tuple[tuple, list[int]]] = []
+    for k, env in enumerate(envs):
+        sim = env.sim
+        if not sim.batch_exact or sim.num_envs * sim.n < MIN_ROWS:
+            out[k] = _collect([env], lambda _: actor, max_steps, compact=False)[0]
+            continue
+        # what CorridorFormationSim.concatenate needs alike
+        key = (
+            sim.n,
+            sim.cfg,
+            sim.device,
+            sim.formation_name,
+            sim._walls.key_bits,
+            sim.offsets.flatten().tolist(),
+        )
+        for alike, members in groups:
+            if alike == key:
+                members.append(k)
+                break
+        else:
+            groups.append((key, [k]))
+    for _, members in groups:
+        batch = _collect([envs[k] for k in members], lambda _: actor, max_steps, compact=True)
+        for k, episodes in zip(members, batch, strict=True):
+            out[k] = episodes
+    return out
+
+
+def _collect(
+    envs: list[EnvBase],
+    policy_for: Callable[[EnvBase], Callable[[TensorDictBase], TensorDictBase]],
+    max_steps: int | None,
+    compact: bool,
+) -> list[Episodes]:
+    """The episodes of ``envs`` (at their start) stepped as one env with ``policy_for(env)``,
+    split back per env."""
+    sizes = [e.sim.num_envs for e in envs]
+    starts = [_start(e.sim) for e in envs]
+    if len(envs) == 1:
+        env = envs[0]
+    else:
+        env = type(envs[0]).from_sim(type(envs[0].sim).concatenate([e.sim for e in envs]))
+    sim, E = env.sim, sum(sizes)
+    max_steps = sim.cfg.max_steps if max_steps is None else max_steps
+    device = sim.device
+    td = env.observe()
+    rows = torch.arange(E, device=device)  # the sub-envs still stepped, in env order
+    position = td.get(("agents", "position")).clone()
+    positions, flags = [position], []  # flags per step: done [E], at_goal, robot, wall [E, n]
+    ended = torch.zeros(E, dtype=torch.bool, device=device)
+    policy = policy_for(env)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(max_steps):
+            nxt = env.step(policy(td)).get("next")
+            info = nxt.get(("agents", "info"))
+            done = torch.ones(E, dtype=torch.bool, device=device)
+            done[rows] = nxt.get("done").reshape(-1)
+            step_flags = [done]
+            for key in ("at_goal", *COLLISION_FLAGS):
+                flag = torch.zeros(E, sim.n, dtype=torch.bool, device=device)
+                flag[rows] = info.get(key).squeeze(-1)
+                step_flags.append(flag)
+            flags.append(step_flags)
+            position = position.clone()
+            position[rows] = nxt.get(("agents", "position"))  # an ended one keeps its last
+            positions.append(position)
+            ended |= done
+            if ended.all():
+                break
+            td = nxt
+            live = ~ended[rows]
+            least = -(-MIN_ROWS // sim.n)  # sub-envs
+            if compact and max(int(live.sum()), least) <= rows.numel() // 2:
+                # the live sub-envs, and ended ones before them up to `least`
+                keep = (live | (torch.cumsum(~live, 0) <= least - int(live.sum()))).nonzero()
+                keep = keep.squeeze(-1)
+                rows = rows[keep]
+                env = type(env).from_sim(env.sim.select(keep))
+                td, policy = nxt[keep], policy_for(env)
+    if not ended.all():
+        raise ValueError(f"an episode outlasted max_steps={max_steps}; pass the env's or more")
+    done_t, at_goal_t, robot_t, wall_t = (torch.stack(f, 1) for f in zip(*flags, strict=True))
+    position_t = torch.stack(positions, 1)
+    out, offset = [], 0
+    for size, start in zip(sizes, starts, strict=True):
+        part = slice(offset, offset + size)
+        offset += size
+        first_done = done_t[part].long().argmax(1)  # every episode has ended
+        T = int(first_done.max()) + 1  # the steps its own env would have run
+        out.append(
+            _episodes(
+                position_t[part, : T + 1],
+                done_t[part, :T],
+                at_goal_t[part, :T],
+                robot_t[part, :T],
+                wall_t[part, :T],
+                start,
+            )
+        )
+    return out
+
+
+def _start(sim) -> tuple[Corridor, Tensor, Tensor, float, float]:
+    """What :class:`Episodes` keeps of a sim at its episodes' start: a copy of its corridors
+    (one per sub-env), the goals, the template, the radius and dt."""
+    E, corridor = sim.num_envs, sim.corridor
     if corridor.batch_size != E:
         corridor = corridor.index(torch.zeros(E, dtype=torch.long, device=corridor.device))
     corridor = Corridor(*(getattr(corridor, f.name).clone() for f in fields(Corridor)))
-    goal = sim.goal.clone()
-    positions = [td.get(("agents", "position")).clone()]
-    done, at_goal, robot_hit, wall_hit = [], [], [], []
-    ended = torch.zeros(E, dtype=torch.bool, device=sim.device)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(max_steps):
-            td, next_td = env.step_and_maybe_reset(policy(td))
-            nxt = td.get("next")
-            positions.append(nxt.get(("agents", "position")).clone())
-            done.append(nxt.get("done").reshape(E).clone())
-            info = nxt.get(("agents", "info"))
-            at_goal.append(info.get("at_goal").squeeze(-1).clone())
-            robot_hit.append(info.get(COLLISION_FLAGS[0]).squeeze(-1).clone())
-            wall_hit.append(info.get(COLLISION_FLAGS[1]).squeeze(-1).clone())
-            ended |= done[-1]
-            if ended.all():
-                break
-            td = next_td
-    if not ended.all():
-        raise ValueError(f"an episode outlasted max_steps={max_steps}; pass the env's or more")
-    done_t = torch.stack(done, 1)  # [E, T]
-    valid = (done_t.long().cumsum(-1) - done_t.long()) == 0
-    at_goal_t = torch.stack(at_goal, 1) & valid.unsqueeze(-1)  # [E, T, n]
-    robot_hits = torch.stack(robot_hit, 1) & valid.unsqueeze(-1)
-    wall_hits = torch.stack(wall_hit, 1) & valid.unsqueeze(-1)
-    T = done_t.shape[1]
-    first = torch.where(at_goal_t, torch.arange(T, device=sim.device).view(1, T, 1), T).amin(1)
-    arrived_at = torch.where(first < T, first, torch.full_like(first, -1))
+    return corridor, sim.goal.clone(), sim.offsets.clone(), sim.cfg.radius, sim.cfg.dt
+
+
+def _episodes(
+    position: Tensor,
+    done: Tensor,
+    at_goal: Tensor,
+    robot_hit: Tensor,
+    wall_hit: Tensor,
+    start: tuple[Corridor, Tensor, Tensor, float, float],
+) -> Episodes:
+    """:class:`Episodes` from the positions ``[E, T + 1, n, 2]`` and the per-step flags
+    (``done`` ``[E, T]``, the others ``[E, T, n]``) of a collection."""
+    valid = (done.long().cumsum(-1) - done.long()) == 0
+    at_goal = at_goal & valid.unsqueeze(-1)
+    robot_hits = robot_hit & valid.unsqueeze(-1)
+    wall_hits = wall_hit & valid.unsqueeze(-1)
+    T = done.shape[1]
+    steps = torch.arange(T, device=done.device).view(1, T, 1)
+    first = torch.where(at_goal, steps, T).amin(1)
+    corridor, goal, template, radius, dt = start
     return Episodes(
-        position=torch.stack(positions, 1),
+        position=position,
         valid=valid,
-        success=at_goal_t.any(1) & ~(robot_hits | wall_hits).any(1),
-        arrived_at=arrived_at,
+        success=at_goal.any(1) & ~(robot_hits | wall_hits).any(1),
+        arrived_at=torch.where(first < T, first, torch.full_like(first, -1)),
         robot_hits=robot_hits,
         wall_hits=wall_hits,
         corridor=corridor,
         goal=goal,
-        template=sim.offsets.clone(),
-        radius=sim.cfg.radius,
-        dt=sim.cfg.dt,
+        template=template,
+        radius=radius,
+        dt=dt,
     )
 
 
@@ -367,9 +495,18 @@ def episode_scores(episodes: Episodes, deltas: Sequence[float] = CFI_DELTAS) -> 
         "steps": steps.sum(-1),
         "shape": (shape * steps).sum(-1) / steps.sum(-1),
     }
-    for d, value in cfi(after, ep.valid, ep.corridor, ep.template, ep.radius, deltas).items():
+    # Every position projected once: CFI takes those after each step, oscillation those before.
+    E, T1, n, _ = ep.position.shape
+    projected = ep.corridor.project(ep.position.reshape(E, T1 * n, 2))
+    cfi_part = tuple(v[:, n:] for v in projected)
+    lateral = projected[2][:, : (T1 - 1) * n]
+    for d, value in cfi(
+        after, ep.valid, ep.corridor, ep.template, ep.radius, deltas, projected=cfi_part
+    ).items():
         scores[f"cfi/{d:g}"] = value
-    scores.update(oscillation(ep.position, ep.valid, ep.arrived_at, ep.corridor, ep.dt))
+    scores.update(
+        oscillation(ep.position, ep.valid, ep.arrived_at, ep.corridor, ep.dt, lateral=lateral)
+    )
     return scores
 
 

@@ -22,7 +22,7 @@ from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from afor_trl.config import Config, TrainConfig
 from afor_trl.env import CorridorFormationEnv
 from afor_trl.evaluation import make_env, split_seed
-from afor_trl.metrics import CFI_DELTAS, SuccessTracker, collect_episodes, episode_scores
+from afor_trl.metrics import CFI_DELTAS, SuccessTracker, collect_many, episode_scores
 from afor_trl.selection import formation_score
 
 __all__ = [
@@ -156,15 +156,19 @@ VALIDATION_METRICS = {  # validation name: episode_scores key
 
 def validate_policy(tasks: list[Task], actor: nn.Module, max_steps: int) -> dict[str, float]:
     """The validation metrics of ``actor`` on every task's episodes (deterministic, through
-    the evaluation path's :func:`~afor_trl.metrics.collect_episodes` and
+    the evaluation path's :func:`~afor_trl.metrics.collect_many`, the episodes of
+    :func:`~afor_trl.metrics.collect_episodes`, and
     :func:`~afor_trl.metrics.episode_scores`): SR and team success (fractions), formation
     error (m), episode steps, CFI at every δ and shape integrity ε (in [0, 1]), mean
     acceleration (m/s²) and lateral reversals (per robot-second), each the mean over the
     tasks of its mean over episodes, and the :func:`~afor_trl.selection.formation_score` of
     those; with several tasks also ``sr/<task>``."""
-    per_task = []
     for t in tasks:
-        scores = episode_scores(collect_episodes(t.eval_env, actor, t.eval_seed, max_steps))
+        t.eval_env.set_seed(t.eval_seed)
+        t.eval_env.reset()
+    per_task = []
+    for episodes in collect_many([t.eval_env for t in tasks], actor, max_steps):
+        scores = episode_scores(episodes)
         per_task.append({k: scores[v].nanmean().item() for k, v in VALIDATION_METRICS.items()})
     metrics = {k: sum(m[k] for m in per_task) / len(per_task) for k in VALIDATION_METRICS}
     metrics["formation_score"] = formation_score(metrics, prefix="")

@@ -46,6 +46,10 @@ class Feature:
         units: of the entries (``"-"``: none), as a deployment reads them.
         frame: ``world``, ``team`` (the formation template's) or ``"-"``.
         description: what the entries are (the exported policy's ``policy.json`` says it).
+        lanewise: computed with operations whose result for a sub-env does not depend on where
+            it lies in the batch (IEEE arithmetic, ``sqrt``, comparisons, minima); ``False``
+            for one that uses ``atan2``, whose vectorised and scalar lanes may round an ulp
+            apart (:attr:`~envs.scenario.CorridorFormationSim.batch_exact`).
     """
 
     size: int | None
@@ -53,6 +57,7 @@ class Feature:
     units: str
     frame: str
     description: str
+    lanewise: bool = True
 
 
 def nearest_teammate_vector(p: Tensor, self_pair: Tensor) -> Tensor:
@@ -156,6 +161,7 @@ FEATURE_REGISTRY: dict[str, Feature] = {
         "world",
         "centre distance to the nearest teammate in each of n_rays equal sectors, sector k "
         "centred on ray k (angles 2πk/n_rays from +y towards +x), capped at ray_range",
+        lanewise=False,  # atan2
     ),
 }
 

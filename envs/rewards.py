@@ -163,12 +163,16 @@ class RewardConfig:
         }
 
 
-def free_width(corridor: Corridor, position: Tensor) -> tuple[Tensor, Tensor]:
+def free_width(
+    corridor: Corridor, position: Tensor, projected: tuple[Tensor, ...] | None = None
+) -> tuple[Tensor, Tensor]:
     """The corridor's free width where the team is and its lateral axis at the team centroid.
 
     Args:
         corridor: ``E`` corridors, one per episode.
         position: ``[E, T, n, 2]``.
+        projected: ``corridor.project`` of the positions (``[E, T·n]`` each), if already
+            taken.
 
     Returns:
         ``(w [E, T], lateral [E, T, 2])``: ``w`` the narrowest free width over the team's
@@ -176,7 +180,9 @@ def free_width(corridor: Corridor, position: Tensor) -> tuple[Tensor, Tensor]:
         rearmost and the foremost of them); the world width while no robot is inside.
     """
     E, T, n, _ = position.shape
-    s, width, _, inside = corridor.project(position.reshape(E, T * n, 2))
+    if projected is None:
+        projected = corridor.project(position.reshape(E, T * n, 2))
+    s, width, _, inside = projected
     s, width, inside = (v.reshape(E, T, n) for v in (s, width, inside))
     big = torch.finfo(s.dtype).max
     w = torch.where(inside, width, torch.full_like(width, big)).amin(-1)  # [E, T]

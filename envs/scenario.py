@@ -356,6 +356,132 @@ class CorridorFormationSim:
         self._cache = {}
 
     # ---------------------------------------------------------------------------------------
+    # several sims as one
+
+    # State of sub-env dimension first (the rest of _state_keys and the terms: last).
+    _BATCH_FIRST = ("steps", "start_centre", "goal_centre", "start_heading", "goal_heading")
+
+    @classmethod
+    def concatenate(
+        cls, sims: list[CorridorFormationSim], index: list[Tensor] | None = None
+    ) -> CorridorFormationSim:
+        """One sim whose sub-envs are those of ``sims`` (sub-envs ``index[k]`` of ``sims[k]``;
+        all of them by default), in order, each in its current state: every later step gives
+        each sub-env the same values as its own sim would, to the bit where the sims are
+        :attr:`batch_exact` (tested), to float rounding otherwise.
+
+        The sims must share their team, formation and options (the same ``cfg``). Corridors
+        of different vertex counts are padded: a repeated exit vertex, waypoints that lead
+        straight to the goal, and wall segments far outside the world that no distance, ray,
+        braking check or move can reach. The nearest-wall search breaks exact ties on the
+        segment's index within a key of ``(S − 1).bit_length()`` low bits
+        (:class:`~envs.walls.WallTable`), so sims whose segment counts need different key
+        widths are refused: concatenate those apart. A reset of the result keeps each
+        sub-env's corridor (none is redrawn) and draws its start jitter from the result's own
+        generator (seeded with 0).
+
+        Raises:
+            ValueError: no sims, sims of different teams, formations, options, devices or key
+                widths, or an index out of range.
+        """
+        if not sims:
+            raise ValueError("concatenate needs at least one sim")
+        index = (
+            [torch.arange(s.num_envs, device=s.device) for s in sims] if index is None else index
+        )
+        if len(index) != len(sims):
+            raise ValueError(f"{len(sims)} sims but {len(index)} indices")
+        first = sims[0]
+        for s, idx in zip(sims, index, strict=True):
+            for what, mine, theirs in (
+                ("team size", s.n, first.n),
+                ("options", s.cfg, first.cfg),
+                ("device", s.device, first.device),
+                ("formation", s.formation_name, first.formation_name),
+                ("wall key width", s._walls.key_bits, first._walls.key_bits),
+            ):
+                if mine != theirs:
+                    raise ValueError(
+                        f"cannot concatenate sims of different {what}: {mine} vs {theirs}"
+                    )
+            if not torch.equal(s.offsets, first.offsets):
+                raise ValueError("cannot concatenate sims of different formation templates")
+            idx = torch.as_tensor(idx)
+            if idx.dim() != 1 or (
+                idx.numel() and not 0 <= int(idx.min()) <= int(idx.max()) < s.num_envs
+            ):
+                raise ValueError(f"index must be 1-D sub-env indices in [0, {s.num_envs})")
+        index = [torch.as_tensor(i, device=first.device) for i in index]
+        corridors = [
+            _full(s.corridor, s.num_envs).index(i) for s, i in zip(sims, index, strict=True)
+        ]
+        K = max(c.centreline.shape[1] for c in corridors)
+        S = max(c.walls.shape[1] for c in corridors)  # the same key width as every sim's
+        out = object.__new__(cls)
+        for name in (
+            "cfg",
+            "_drive",
+            "n",
+            "device",
+            "formation_name",
+            "offsets",
+            "leader",
+            "edges",
+            "desired",
+            "team",
+            "corridor_params",
+        ):
+            setattr(out, name, getattr(first, name))
+        out.num_envs = sum(int(i.numel()) for i in index)
+        out.corridor_name = None  # resets keep every sub-env's corridor
+        out.generator = torch.Generator(device=first.device)
+        out.seed(0)
+        out.corridor = Corridor(
+            torch.cat([_pad(c.centreline, 1, K) for c in corridors]),
+            torch.cat([_pad(c.widths, 1, K) for c in corridors]),
+            torch.cat([c.world for c in corridors]),
+            torch.cat([_far_walls(c, S, 1000.0 + first.cfg.ray_range) for c in corridors]),
+        )
+        out._alloc()
+        state = {}
+        for k in (*first._state_keys, *(f"terms/{t}" for t in REWARD_TERMS)):
+            parts = []
+            for s, i in zip(sims, index, strict=True):
+                t = s._terms[k[6:]] if k.startswith("terms/") else getattr(s, k)
+                dim = 0 if k in cls._BATCH_FIRST else -1
+                t = t.index_select(dim, i)
+                K_s = s._wp.shape[1]
+                if k in ("_wp", "_wd"):
+                    t = _pad(t, 1, K)
+                elif k == "_wnext":  # the goal, K_s, becomes K
+                    t = torch.where(t >= K_s, K, t)
+                    t = torch.cat([t, t.new_full((K - K_s, t.shape[1]), K)])
+                elif k == "_waypoint":
+                    t = torch.where(t >= K_s, K, t)
+                parts.append(t)
+            state[k] = torch.cat(parts, dim=0 if k in cls._BATCH_FIRST else -1)
+        for k in first._state_keys:
+            setattr(out, k, state[k].clone())
+        out._terms = {t: state[f"terms/{t}"].clone() for t in REWARD_TERMS}
+        out._wh = torch.cat(
+            [_pad(s._wh.index_select(1, i), 0, K) for s, i in zip(sims, index, strict=True)], 1
+        )
+        return out
+
+    @property
+    def batch_exact(self) -> bool:
+        """Whether each sub-env's step is the same to the bit wherever it lies in the batch, so
+        that :meth:`concatenate` and :meth:`select` change no value: holonomic robots and
+        lanewise features only (:class:`~envs.features.Feature`; differential drive steers
+        with ``atan2``, which may round apart between vectorised and scalar lanes)."""
+        return self._drive is None and all(FEATURE_REGISTRY[f].lanewise for f in self.cfg.features)
+
+    def select(self, index: Tensor) -> CorridorFormationSim:
+        """A sim of this one's sub-envs ``index`` only, in their current state
+        (:meth:`concatenate` of one sim)."""
+        return type(self).concatenate([self], [index])
+
+    # ---------------------------------------------------------------------------------------
     # reset
 
     def reset(self, mask: Tensor | None = None) -> None:
@@ -604,3 +730,35 @@ class CorridorFormationSim:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,
         capped at ``ray_range``."""
         return self._walls.ray_ranges(self._p, self.cfg.ray_range).permute(2, 1, 0)
+
+
+def _full(corridor: Corridor, num_envs: int) -> Corridor:
+    """``corridor`` with one corridor per sub-env (a shared one repeated)."""
+    if corridor.batch_size == num_envs:
+        return corridor
+    return corridor.index(torch.zeros(num_envs, dtype=torch.long, device=corridor.device))
+
+
+def _pad(t: Tensor, dim: int, size: int) -> Tensor:
+    """``t`` grown to ``size`` along ``dim`` by repeating its last slice."""
+    extra = size - t.shape[dim]
+    if extra == 0:
+        return t
+    last = t.narrow(dim, t.shape[dim] - 1, 1)
+    return torch.cat(
+        [t, last.expand(*(extra if d == dim % t.dim() else -1 for d in range(t.dim())))], dim
+    )
+
+
+def _far_walls(corridor: Corridor, size: int, beyond: float) -> Tensor:
+    """``corridor.walls`` ``[B, S, 2, 2]`` grown to ``size`` segments with unit segments
+    ``beyond`` (m) past each world's corner: farther than any world wall from every point
+    inside the world, and than the rays reach, so no nearest-wall distance, ray, braking check
+    or move ever meets them."""
+    walls = corridor.walls
+    extra = size - walls.shape[1]
+    if extra == 0:
+        return walls
+    corner = corridor.world[:, [1, 3]] + beyond  # [B, 2]
+    far = torch.stack([corner, corner + torch.tensor([1.0, 0.0], device=corner.device)], 1)
+    return torch.cat([walls, far[:, None].expand(-1, extra, 2, 2)], 1)

@@ -130,6 +130,12 @@ class WallTable:
         return torch.stack(self.vectors_to(self._params, *p.unbind(0)))
 
     @property
+    def key_bits(self) -> int:
+        """The low bits of the nearest-segment key that hold a segment's index
+        (``(S − 1).bit_length()``, at least 1): tables of equal key width break ties alike."""
+        return self._bits
+
+    @property
     def num_segments(self) -> int:
         """``S``, the wall segments of each sub-env."""
         return self._params.shape[1]

@@ -10,6 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from afor_trl.env import FLAGS, CorridorFormationEnv
 from envs import REWARD_TERMS, Corridor, CorridorFormationSim
+from envs.heuristics import SCRIPTED
 
 # A straight corridor 1 m wide from y = -1 to 1 in a 4 m × 6 m world.
 STRAIGHT = Corridor.from_centreline(
@@ -370,3 +371,101 @@ def test_rollout_records_the_actions_a_position_based_policy_chose() -> None:
     td = env.rollout(3, to_entry)
     chosen = (entry - td["agents", "position"]).clamp(-1.0, 1.0)
     torch.testing.assert_close(td["agents", "action"], chosen)
+
+
+# ------------------------------------------------------------------------------------------
+# several sims as one (CorridorFormationSim.concatenate)
+
+
+def _state(sim) -> dict:
+    return {
+        "pos": sim.pos,
+        "vel": sim.vel,
+        "obs": sim.observation(),
+        "reward": sim.reward,
+        **{f"term/{k}": t for k, t in sim.reward_terms.items()},
+        "reached": sim.reached,
+        "hits": torch.stack([sim.robot_collision, sim.wall_collision], -1),
+        "waypoint_in": sim.in_corridor(),
+        "heading": sim.heading,
+    }
+
+
+@pytest.mark.parametrize("features", [None, ["velocity", "rays", "in_corridor", "blocked"]])
+def test_concatenated_sims_step_like_their_parts_bit_for_bit(features) -> None:
+    """A random and a curved corridor (different vertex and wall counts, the same key width),
+    with the braking layer: every step of the concatenation is each part's, exactly, also
+    after part of it is selected mid-episode."""
+    options = {"safety": "brake", "max_steps": 400}
+    if features:
+        options.update(features=features, n_rays=8)
+    parts = [
+        CorridorFormationSim(7, 4, "wedge", "random", seed=1, **options),
+        CorridorFormationSim(5, 4, "wedge", "curved", seed=2, **options),
+    ]
+    assert parts[0].corridor.walls.shape[1] != parts[1].corridor.walls.shape[1]
+    both = CorridorFormationSim.concatenate(parts)
+    assert both.num_envs == 12 and both.batch_exact
+    generator = torch.Generator().manual_seed(0)
+    greedy = SCRIPTED["greedy"]()
+    for step in range(220):
+        actions = [
+            greedy(s) + 0.1 * (2 * torch.rand(s.num_envs, 4, 2, generator=generator) - 1)
+            for s in parts
+        ]
+        done = [s.step(a) for s, a in zip(parts, actions, strict=True)]
+        got = both.step(torch.cat(actions))
+        for k in range(3):
+            assert torch.equal(torch.cat([d[k] for d in done]), got[k]), (step, k)
+        mine = _state(both)
+        for key, value in mine.items():
+            assert torch.equal(torch.cat([_state(s)[key] for s in parts]), value), (step, key)
+        if step == 80:  # the last three sub-envs of the random part and the curved ones
+            keep = torch.tensor([4, 5, 6, 7, 8, 9, 10, 11])
+            both = both.select(keep)
+            parts = [parts[0].select(torch.tensor([4, 5, 6])), parts[1]]
+    assert both.reached.any(), "the test meets goals, not only walls"
+    both.reset()  # a reset keeps the corridors
+    assert torch.equal(
+        both.corridor.walls[:3, : parts[0].corridor.walls.shape[1]], parts[0].corridor.walls
+    )
+
+
+def test_concatenate_refuses_sims_that_differ() -> None:
+    random = CorridorFormationSim(2, 3, "wedge", "random", seed=0)
+    with pytest.raises(ValueError, match="wall key width"):
+        CorridorFormationSim.concatenate(
+            [random, CorridorFormationSim(2, 3, "wedge", "narrowing", seed=0)]
+        )
+    with pytest.raises(ValueError, match="team size"):
+        CorridorFormationSim.concatenate(
+            [random, CorridorFormationSim(2, 4, "wedge", "random", seed=0)]
+        )
+    with pytest.raises(ValueError, match="options"):
+        CorridorFormationSim.concatenate(
+            [random, CorridorFormationSim(2, 3, "wedge", "random", seed=0, safety="brake")]
+        )
+    with pytest.raises(ValueError, match="formation"):
+        CorridorFormationSim.concatenate(
+            [random, CorridorFormationSim(2, 3, "line", "random", seed=0)]
+        )
+    with pytest.raises(ValueError, match="index"):
+        random.select(torch.tensor([2]))
+    with pytest.raises(ValueError, match="at least one"):
+        CorridorFormationSim.concatenate([])
+    # differential drive turns with atan2, teammate sectors take bearings with it: their
+    # vectorised and scalar lanes may round apart, so a batch is not bit-exact
+    assert not CorridorFormationSim(
+        1, 3, "wedge", "random", seed=0, drive="differential"
+    ).batch_exact
+    assert not CorridorFormationSim(
+        1, 3, "wedge", "random", seed=0, features=["velocity", "teammate_sectors"], n_rays=8
+    ).batch_exact
+    env = CorridorFormationEnv.from_sim(random.select(torch.tensor([1])))
+    assert env.batch_size == torch.Size([1]) and env.observe()["agents", "position"].shape == (
+        1,
+        3,
+        2,
+    )
+    with pytest.raises(ValueError, match="CorridorFormationSim"):
+        CorridorFormationEnv.from_sim(env)

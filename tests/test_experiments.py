@@ -603,3 +603,44 @@ def test_a_stalled_robot_fails_and_the_row_says_what_was_perturbed(tmp_path):
     row = evaluate_run(cfg, tmp_path)
     assert row["condition"] == "robot 1 stops at step 0"
     assert row["sr"] <= 100 * 4 / 5 + 1e-6 and row["team_sr"] == 0.0
+
+
+def test_the_batched_evaluation_gives_the_cell_by_cell_rows_to_the_bit(monkeypatch):
+    """evaluate() steps the cells of one team size and wall-key width as one env and drops
+    ended episodes from it; each row is still evaluate_cell's on that cell alone, for each
+    seeding, over two training seeds."""
+    from envs.scenario import CorridorFormationSim
+
+    folder = REPO / "checkpoints" / "default"
+    method = load_method([folder / f"afor_wedge_n3-5-7-9_random_s{s}.pt" for s in (0, 1)])
+    cells = [  # two groups of two corridors (wall-key widths 6 and 5)
+        c
+        for c in run_test_cells(method.config)
+        if c[2] == 3 and c[0] in ("random", "curved", "narrowing", "user")
+    ]
+    calls = {"concatenate": [], "select": 0}
+    concatenate, select = CorridorFormationSim.concatenate, CorridorFormationSim.select
+
+    def counting_concatenate(sims, index=None):
+        calls["concatenate"].append(len(sims))
+        return concatenate(sims, index)
+
+    def counting_select(self, index):
+        calls["select"] += 1
+        return select(self, index)
+
+    monkeypatch.setattr(CorridorFormationSim, "concatenate", staticmethod(counting_concatenate))
+    monkeypatch.setattr(CorridorFormationSim, "select", counting_select)
+    for seeding in ("run", "shared"):
+        batched = evaluate(method, cells, episodes=11, seeding=seeding)  # ≥ MIN_ROWS robots
+        assert max(calls["concatenate"]) >= 2 and calls["select"] > 0  # it did batch
+        calls["concatenate"].clear()
+        one_by_one = [evaluate_cell(method, c, episodes=11, seeding=seeding)[0] for c in cells]
+        assert not calls["concatenate"]
+        assert batched == one_by_one
+    # a perturbed execution reads its env's simulator: cell by cell, the same rows
+    perturbed = Condition(action_noise=0.05)
+    cell = [("narrowing", "wedge", 3)]
+    assert evaluate(method, cell, episodes=3, condition=perturbed) == [
+        evaluate_cell(method, cell[0], episodes=3, condition=perturbed)[0]
+    ]
