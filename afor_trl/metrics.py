@@ -310,7 +310,7 @@ def collect_episodes(
     the global torch RNG."""
     env.set_seed(seed)
     env.reset()
-    return _collect([env], lambda _: policy, max_steps, compact=False)[0]
+    return _collect([env], policy, max_steps, compact=False)[0]
 
 
 @torch.no_grad()
@@ -335,7 +335,7 @@ def collect_many(
     for k, env in enumerate(envs):
         sim = env.sim
         if not sim.batch_exact or sim.num_envs * sim.n < MIN_ROWS:
-            out[k] = _collect([env], lambda _: actor, max_steps, compact=False)[0]
+            out[k] = _collect([env], actor, max_steps, compact=False)[0]
             continue
         # what CorridorFormationSim.concatenate needs alike
         key = (
@@ -353,7 +353,7 @@ def collect_many(
         else:
             groups.append((key, [k]))
     for _, members in groups:
-        batch = _collect([envs[k] for k in members], lambda _: actor, max_steps, compact=True)
+        batch = _collect([envs[k] for k in members], actor, max_steps, compact=True)
         for k, episodes in zip(members, batch, strict=True):
             out[k] = episodes
     return out
@@ -361,12 +361,12 @@ def collect_many(
 
 def _collect(
     envs: list[EnvBase],
-    policy_for: Callable[[EnvBase], Callable[[TensorDictBase], TensorDictBase]],
+    policy: Callable[[TensorDictBase], TensorDictBase],
     max_steps: int | None,
     compact: bool,
 ) -> list[Episodes]:
-    """The episodes of ``envs`` (at their start) stepped as one env with ``policy_for(env)``,
-    split back per env."""
+    """The episodes of ``envs`` (at their start) stepped as one env with ``policy`` (with
+    ``compact``, the ended sub-envs dropped on the way), split back per env."""
     sizes = [e.sim.num_envs for e in envs]
     starts = [_start(e.sim) for e in envs]
     if len(envs) == 1:
@@ -381,7 +381,6 @@ def _collect(
     position = td.get(("agents", "position")).clone()
     positions, flags = [position], []  # flags per step: done [E], at_goal, robot, wall [E, n]
     ended = torch.zeros(E, dtype=torch.bool, device=device)
-    policy = policy_for(env)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(max_steps):
             nxt = env.step(policy(td)).get("next")
@@ -409,7 +408,7 @@ def _collect(
                 keep = keep.squeeze(-1)
                 rows = rows[keep]
                 env = type(env).from_sim(env.sim.select(keep))
-                td, policy = nxt[keep], policy_for(env)
+                td = nxt[keep]
     if not ended.all():
         raise ValueError(f"an episode outlasted max_steps={max_steps}; pass the env's or more")
     done_t, at_goal_t, robot_t, wall_t = (torch.stack(f, 1) for f in zip(*flags, strict=True))
