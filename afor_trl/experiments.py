@@ -116,6 +116,8 @@ class Recipe:
         checkpoints: the folder of its policy files.
         corridor: the corridor its policies trained on (:func:`find_policies` keeps those).
         train_overrides: of ``python -m afor_trl.train`` for ``source=train``.
+        formation_overrides: more of them for one formation (``formation: [overrides]``), e.g.
+            the paper recipe's longer schedule for the line.
         corridors: the corridors it is scored on.
         sizes: the team sizes it is scored at.
         conditions: what every method is executed under.
@@ -129,6 +131,7 @@ class Recipe:
     checkpoints: str | None = None
     corridor: str = RECIPE_CORRIDOR
     train_overrides: list[str] | None = None
+    formation_overrides: dict[str, list[str]] | None = None
     corridors: list[str] | None = None
     sizes: list[int] | None = None
     conditions: list[Condition] | None = None
@@ -184,6 +187,8 @@ class ExperimentsConfig:
     train_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     deltas: list[float] = field(default_factory=lambda: list(CFI_DELTAS))
     train_overrides: list[str] = field(default_factory=list)  # of the runs of source=train
+    # More of them for one formation (formation: [overrides]), added after train_overrides.
+    formation_overrides: dict[str, list[str]] = field(default_factory=dict)
     # A method's own condition instead of `conditions` (e.g. greedy: {safety: brake}); typed
     # Any as Recipe's, made Conditions by __post_init__.
     method_conditions: dict[str, Any] = field(default_factory=dict)
@@ -248,6 +253,13 @@ class ExperimentsConfig:
                 not r.sizes or any(not 2 <= n <= MAX_ROBOTS for n in r.sizes)
             ):
                 raise ValueError(f"recipes.{name}.sizes must be team sizes in [2, {MAX_ROBOTS}]")
+        for where, extra in [("formation_overrides", self.formation_overrides)] + [
+            (f"recipes.{n}.formation_overrides", r.formation_overrides or {})
+            for n, r in self.recipes.items()
+        ]:
+            bad = [f for f in extra if f not in FORMATIONS]
+            if bad:
+                raise ValueError(f"{where}: {bad} not among the formations {list(FORMATIONS)}")
         if self.recipes and self.report != "table1":
             raise ValueError("recipes are reported by report=table1 only (a section per recipe)")
         for name in [*self.method_conditions] + [
@@ -264,6 +276,7 @@ class ExperimentsConfig:
             for f in (
                 "checkpoints",
                 "train_overrides",
+                "formation_overrides",
                 "corridors",
                 "sizes",
                 "conditions",
@@ -400,6 +413,13 @@ def recipe_method(method: str, formation: str, folder: str | Path) -> Method | N
     return load_method(paths) if paths else None
 
 
+def train_overrides(method: str, formation: str, seed: int, cfg: ExperimentsConfig) -> list[str]:
+    """The overrides of ``python -m afor_trl.train`` with which ``source=train`` trains
+    ``method``'s policy for ``formation`` and ``seed`` (``cfg`` of one recipe, or none)."""
+    run = [f"algo={method}", f"formation={formation}", f"seed={seed}"]
+    return [*run, *cfg.train_overrides, *cfg.formation_overrides.get(formation, [])]
+
+
 def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: Path) -> Path:
     """Trains one missing policy with the recipe (a subprocess, as a user would run it) and
     exports its best checkpoint (chosen on the validation split) to ``out/checkpoints``."""
@@ -409,7 +429,7 @@ def _train(method: str, formation: str, seed: int, cfg: ExperimentsConfig, out: 
         (recipe,) = cfg.recipes
         run_dir = out / "runs" / recipe / run_dir.name
         notes["recipe"] = f"{recipe}: {cfg.recipes[recipe].description}".strip()
-    overrides = [f"algo={method}", f"formation={formation}", f"seed={seed}", *cfg.train_overrides]
+    overrides = train_overrides(method, formation, seed, cfg)
     command = [sys.executable, "-m", "afor_trl.train", *overrides, f"hydra.run.dir={run_dir}"]
     finished = all((run_dir / name).is_file() for name in (BEST_CHECKPOINT_NAME, TEST_METRICS_NAME))
     if not finished:

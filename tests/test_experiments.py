@@ -34,7 +34,7 @@ from afor_trl.evaluation import (
     split_seed,
     summarise,
 )
-from afor_trl.experiments import experiments_config
+from afor_trl.experiments import experiments_config, train_overrides
 from afor_trl.experiments import run as experiments_run
 from afor_trl.files import FileSpecError, load_corridor_file
 from afor_trl.metrics import collect_episodes, episode_scores
@@ -428,6 +428,16 @@ def test_every_study_is_a_config_that_composes_and_validates():
     assert table.for_recipe("paper").condition_of("greedy") == [Condition(safety="brake")]
     with pytest.raises(ConfigError, match="method_conditions.dgnn: .*fields"):
         experiments_config(["experiment=braking_layer", "+method_conditions.dgnn.safty=brake"])
+    # The paper recipe trains the line on its longer schedule, the other formations on the
+    # default one; a formation key that is no formation is refused, naming it.
+    paper = table.for_recipe("paper")
+    line = train_overrides("afor", "line", 1, paper)
+    assert line[:3] == ["algo=afor", "formation=line", "seed=1"]
+    assert line[3:] == [*paper.train_overrides, "train.total_frames=2100000"]
+    assert train_overrides("bl", "wedge", 0, paper)[3:] == paper.train_overrides
+    assert "corridor=narrowing" in paper.train_overrides
+    with pytest.raises(ConfigError, match="formation_overrides: \\['square'\\]"):
+        experiments_config(["experiment=table1", "+recipes.paper.formation_overrides.square=[]"])
 
 
 def test_a_study_runs_every_method_under_every_condition(tmp_path):

@@ -32,6 +32,9 @@ recipes:
     checkpoints: checkpoints/paper
     corridor: narrowing
     train_overrides: [corridor=narrowing, n_robots=5, env.safety=none, env.eval_safety=null]
+    # The line learns later: at 600k frames its validation SR stays at 0.0-0.4.
+    formation_overrides:
+      line: [train.total_frames=2100000]
     corridors: [narrowing]
     requires: {n_robots: 5, env.safety: none, env.eval_safety: null}
     method_conditions:
