@@ -13,6 +13,14 @@ distances the dynamics took in the last step (:meth:`envs.walls.WallTable.near`)
 rounds over that list of (segment, robot) pairs, with the definition's arithmetic: the same
 bits (``tests/test_braking.py``). ``python benchmarks/env_throughput.py --layer-cost`` reports
 what it costs beside the step (``results/env_throughput.md``).
+
+Differential drive. A unicycle moves along its heading only, so the sideways part of a capped
+command is lost and what it does take may still run it into a teammate or a wall (held-out
+random corridors, the default circle of 5, seed 0: SR 83 %, 81 of its 85 failed robots in 100
+episodes ran into a teammate; 99.6 % with the speed cap). :meth:`BrakingLayer.limit_speed`
+caps its forward speed along the step's heading by the same caps, keeping the direction: the
+drive (:meth:`envs.drive.DifferentialDrive.step`) applies it after the command's layer, before
+its acceleration limit.
 """
 
 from __future__ import annotations
@@ -144,6 +152,26 @@ class BrakingLayer:
                 kept = live.nonzero().squeeze(1)
                 pairs = tuple(x.index_select(0, kept) for x in pairs)
         return c.view(2, n, B)
+
+    def limit_speed(
+        self,
+        speed: Tensor,
+        heading: Tensor,
+        position: Tensor,
+        velocity: Tensor,
+        walls: WallTable,
+    ) -> Tensor:
+        """The layer for robots that move along their heading (differential drive): the signed
+        forward speed ``speed`` ``[n, B]`` along unit headings ``heading`` ``[2, n, B]`` (backwards
+        where negative) scaled down, where needed, so that its component towards every teammate
+        and every wall segment keeps within that constraint's cap (the caps of :meth:`dense`).
+        A unicycle cannot take the sideways part of a capped command, so here the move's
+        direction is kept and only its speed shrinks: one exact pass, no rounds."""
+        dirs, caps = self._constraints(position, velocity, walls)  # [2, n + S, n, B], [n + S, n, B]
+        sign = torch.where(speed < 0, -1.0, 1.0)
+        toward = dot((heading * sign).unsqueeze(1), dirs)  # [n + S, n, B]: cos to each constraint
+        allowed = torch.where(toward > 1e-6, caps / toward.clamp_min(1e-6), torch.inf).amin(0)
+        return sign * torch.minimum(speed.abs(), allowed)
 
     def _pair_tables(self, shape: torch.Size, device: torch.device) -> tuple[Tensor, Tensor]:
         """For each place ``s·n·B + i·B + b`` of an ``[S, n, B]`` table: its robot ``i·B + b``

@@ -27,6 +27,7 @@ layout (:mod:`envs.batched`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -120,6 +121,7 @@ class DifferentialDrive:
         dt: float,
         max_dv: float,
         v_max: float,
+        limit: Callable[[Tensor, Tensor], Tensor] | None = None,
     ) -> tuple[Tensor, Tensor]:
         """One step of unicycle robots executing ``command`` ``[2, n, B]`` through their wheels.
 
@@ -130,16 +132,21 @@ class DifferentialDrive:
             dt: step length (s).
             max_dv: the largest change of forward speed in a step (m/s).
             v_max: the largest forward speed (m/s).
+            limit: ``limit(v [n, B], h [2, n, B]) -> v``: caps the commanded forward speed ``v``
+                along the step's mean heading ``h`` before the acceleration limit (the braking
+                layer's :meth:`~envs.braking.BrakingLayer.limit_speed`); ``None``: none.
 
         Returns:
             ``(velocity [2, n, B], heading [n, B])``: the move follows the step's mean heading;
             the new headings are wrapped to ``[−π, π)``.
         """
         v, omega = self.execute(command.permute(1, 2, 0), heading)  # [n, B] each
+        mid = heading + 0.5 * dt * omega
+        if limit is not None:
+            v = limit(v, torch.stack([torch.cos(mid), torch.sin(mid)]))
         along = torch.cos(heading) * velocity[0] + torch.sin(heading) * velocity[1]
         v = along + (v - along).clamp(-max_dv, max_dv)
         v = v.clamp(-v_max, v_max)
-        mid = heading + 0.5 * dt * omega
         heading = torch.remainder(heading + dt * omega + math.pi, 2 * math.pi) - math.pi
         return torch.stack([v * torch.cos(mid), v * torch.sin(mid)]), heading
 

@@ -617,8 +617,14 @@ class CorridorFormationSim:
         max_dv = cfg.a_max * cfg.dt
         if self._drive is None:
             return holonomic_velocity(self._v, command, max_dv)
+        limit = None
+        if self._brake is not None:  # the layer again on the speed a unicycle can take
+
+            def limit(v: Tensor, heading: Tensor) -> Tensor:
+                return self._brake.limit_speed(v, heading, self._p, self._v, self._walls)
+
         velocity, self._theta = self._drive.step(
-            command, self._theta, self._v, cfg.dt, max_dv, cfg.v_max
+            command, self._theta, self._v, cfg.dt, max_dv, cfg.v_max, limit
         )
         return velocity
 

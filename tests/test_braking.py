@@ -241,3 +241,44 @@ def test_far_from_the_origin():
     for command, p, v in _states(sim, gen, 6):
         p = p + shift[:, None, None]
         assert torch.equal(layer(command, p, v, walls), ref(command, p, v, walls))
+
+
+def test_the_speed_limit_of_unicycles_keeps_every_cap_and_the_direction():
+    """BrakingLayer.limit_speed (differential drive): the move keeps its heading and sign, its
+    speed never grows, its component towards every teammate and wall segment is within that
+    constraint's cap, and a speed already within every cap is left as it is."""
+    gen = torch.Generator().manual_seed(3)
+    sim = _sim(16, 5, 1)
+    layer = sim._brake
+    for _, p, velocity in _states(sim, gen, 9):
+        n, B = sim.n, sim.num_envs
+        angle = torch.rand(n, B, generator=gen) * (2 * torch.pi)
+        heading = torch.stack([angle.cos(), angle.sin()])
+        speed = (torch.rand(n, B, generator=gen) * 2 - 1) * sim.cfg.v_max
+        limited = layer.limit_speed(speed, heading, p, velocity, sim._walls)
+        assert (limited.abs() <= speed.abs()).all()
+        assert (limited * speed >= 0).all()  # no reversal
+        dirs, caps = layer._constraints(p, velocity, sim._walls)
+        move = (heading * limited).unsqueeze(1)  # [2, 1, n, B]
+        assert (dot(move, dirs) <= caps * (1 + 1e-5) + 1e-6).all()
+        free = (dot((heading * speed).unsqueeze(1), dirs) <= caps).all(0)
+        assert torch.equal(limited[free], speed[free])
+        assert (limited.abs() < speed.abs()).logical_and(~free).sum() == (~free).sum()
+
+
+def test_unicycles_with_the_layer_stop_short_of_walls_and_each_other():
+    """A team of differential-drive robots all driven at full speed in one direction, into the
+    walls and each other: with the layer, no move is ever blocked; without it, many are."""
+    hits = {}
+    for safety in ("none", "brake"):
+        sim = CorridorFormationSim(
+            32, 5, "wedge", "random", seed=4, drive="differential", safety=safety
+        )
+        sim.reset()
+        push = torch.tensor([0.7, 0.7]).expand(32, 5, 2).contiguous()
+        count = 0
+        for k in range(120):
+            sim.step(push if k < 60 else -push)
+            count += int(sim._wall_hit.sum() + sim._robot_hit.sum())
+        hits[safety] = count
+    assert hits["brake"] == 0 and hits["none"] > 100, hits
