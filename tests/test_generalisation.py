@@ -424,7 +424,7 @@ REPO = Path(__file__).resolve().parent.parent
     [
         ("no_layer", "none", "none", {"circle", "wedge", "line"}),
         ("default", "none", "brake", {"circle", "wedge", "line"}),
-        ("paper", "none", "none", {"circle", "wedge"}),  # the line is not trained yet
+        ("paper", "none", "none", {"circle", "wedge", "line"}),
         ("teacher", "none", "brake", {"wedge", "circle"}),  # train=teacher
     ],
 )
