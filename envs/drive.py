@@ -142,13 +142,14 @@ class DifferentialDrive:
         """
         v, omega = self.execute(command.permute(1, 2, 0), heading)  # [n, B] each
         mid = heading + 0.5 * dt * omega
+        along_mid = torch.stack([torch.cos(mid), torch.sin(mid)])  # [2, n, B]
         if limit is not None:
-            v = limit(v, torch.stack([torch.cos(mid), torch.sin(mid)]))
+            v = limit(v, along_mid)
         along = torch.cos(heading) * velocity[0] + torch.sin(heading) * velocity[1]
         v = along + (v - along).clamp(-max_dv, max_dv)
         v = v.clamp(-v_max, v_max)
         heading = torch.remainder(heading + dt * omega + math.pi, 2 * math.pi) - math.pi
-        return torch.stack([v * torch.cos(mid), v * torch.sin(mid)]), heading
+        return v * along_mid, heading
 
 
 # Clearpath Husky-like: 0.555 m track, 0.165 m wheels, 1 m/s top speed (the simulator's v_max).

@@ -16,6 +16,7 @@ waypoints → rewards → done.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -619,10 +620,9 @@ class CorridorFormationSim:
             return holonomic_velocity(self._v, command, max_dv)
         limit = None
         if self._brake is not None:  # the layer again on the speed a unicycle can take
-
-            def limit(v: Tensor, heading: Tensor) -> Tensor:
-                return self._brake.limit_speed(v, heading, self._p, self._v, self._walls)
-
+            limit = functools.partial(
+                self._brake.limit_speed, position=self._p, velocity=self._v, walls=self._walls
+            )
         velocity, self._theta = self._drive.step(
             command, self._theta, self._v, cfg.dt, max_dv, cfg.v_max, limit
         )
