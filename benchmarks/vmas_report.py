@@ -10,7 +10,9 @@ test return of each seed's tested policy (200 test-split episodes) with the mean
 bootstrap 95 % interval over seeds and episodes, the last validation return, the validation
 return each seed had reached within the quickest setup's wall time, and the training wall time
 (median over seeds, evaluations included, the end-of-run test not); the plot has the
-validation return against frames and against wall time, one line per seed.
+validation return against frames and against wall time, one line per seed. With
+``--goal-distance`` it replays each run's test episodes with its best checkpoint (the recipe's
+runs keep none) and tables how far the agents end from their goals.
 """
 
 from __future__ import annotations
@@ -35,11 +37,48 @@ def read_rows(run: Path) -> list[dict[str, float]]:
         ]
 
 
+def goal_distance_row(run: Path) -> str:
+    """A table row: ``run``'s best checkpoint replayed on its test episodes (the test split's
+    seed, deterministic, as its end-of-run test), with the agents' distance to their goals at
+    the start and at the end of each episode."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from afor_trl.checkpoint import load_checkpoint
+    from afor_trl.config import config_with_overrides, validate
+    from afor_trl.evaluation import split_seed
+    from afor_trl.vmas_task import make_vmas_actor_critic, make_vmas_env
+
+    state = load_checkpoint(run / "best_checkpoint.pt", "cpu")
+    config = validate(config_with_overrides(state["config"]))
+    seed = split_seed("test", config.seed)
+    env = make_vmas_env(config, config.train.test_episodes, seed)
+    actor, _ = make_vmas_actor_critic(env, config)
+    actor.load_state_dict(state["actor"])
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        env.set_seed(seed)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = env.rollout(config.task.max_steps, actor, break_when_any_done=False)
+    start = rollout["agents", "observation"][:, 0, :, 4:6].norm(dim=-1)  # [episodes, agents]
+    end = rollout["next", "agents", "observation"][:, -1, :, 4:6].norm(dim=-1)
+    near = end < 0.1
+    return (
+        f"| {run.name} | {start.mean():.2f} | {end.mean():.2f} | {100 * near.float().mean():.1f} % "
+        f"| {100 * near.all(-1).float().mean():.1f} % |"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path)
     parser.add_argument("--scenario", default="navigation")
     parser.add_argument("--plot", type=Path)
+    parser.add_argument(
+        "--goal-distance",
+        action="store_true",
+        help="also replay each run's test episodes with its best checkpoint and report how far "
+        "the agents end from their goals (observation features 4:6, the goal relative to the "
+        "agent, in navigation and passage)",
+    )
     args = parser.parse_args()
     setups: dict[str, list[Path]] = defaultdict(list)
     for run in sorted(args.runs.glob(f"*_{args.scenario}_s[0-9]")):
@@ -78,6 +117,16 @@ def main() -> None:
             f"{last:.2f} | {at_text} | {walls[name] / 60:.1f} min |"
         )
         curves[name] = rows
+    if args.goal_distance:
+        print(
+            "\n| run | agents' start distance to goal (m) | at the end (m) | agents within 0.1 m | "
+            "episodes with every agent within 0.1 m |"
+        )
+        print("|---|---|---|---|---|")
+        for runs in done.values():
+            for run in runs:
+                if (run / "best_checkpoint.pt").is_file():
+                    print(goal_distance_row(run))
     if args.plot:
         from matplotlib.figure import Figure
 
