@@ -67,6 +67,7 @@ from afor_trl.run_log import TEST_METRICS_NAME, RunLog
 
 __all__ = [
     "RETURN_METRICS",
+    "deterministic_rollout",
     "ended_returns",
     "episode_returns",
     "make_mappo_actor_critic",
@@ -199,14 +200,20 @@ def ended_returns(batch: TensorDictBase) -> torch.Tensor:
     return batch.get(("next", *EPISODE_RETURN_KEY)).mean(dim=(-2, -1))[ended]
 
 
-def rollout_returns(env: EnvBase, actor: nn.Module, seed: int, max_steps: int) -> torch.Tensor:
-    """The returns (:func:`episode_returns`) of ``env``'s sub-envs under the deterministic
-    ``actor``, from episodes seeded with ``seed``; torch's global generator is left as it was."""
+def deterministic_rollout(
+    env: EnvBase, actor: nn.Module, seed: int, max_steps: int
+) -> TensorDictBase:
+    """``[B, max_steps]`` steps of ``env``'s sub-envs under the deterministic ``actor``, from
+    episodes seeded with ``seed``; torch's global generator is left as it was."""
     with torch.random.fork_rng(devices=[]), torch.no_grad():
         env.set_seed(seed)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = env.rollout(max_steps, actor, break_when_any_done=False)
-    return episode_returns(rollout)
+            return env.rollout(max_steps, actor, break_when_any_done=False)
+
+
+def rollout_returns(env: EnvBase, actor: nn.Module, seed: int, max_steps: int) -> torch.Tensor:
+    """The returns (:func:`episode_returns`) of :func:`deterministic_rollout`."""
+    return episode_returns(deterministic_rollout(env, actor, seed, max_steps))
 
 
 def train_vmas(

@@ -41,12 +41,10 @@ def goal_distance_row(run: Path) -> str:
     """A table row: ``run``'s best checkpoint replayed on its test episodes (the test split's
     seed, deterministic, as its end-of-run test), with the agents' distance to their goals at
     the start and at the end of each episode."""
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
     from afor_trl.checkpoint import load_checkpoint
     from afor_trl.config import config_with_overrides, validate
     from afor_trl.evaluation import split_seed
-    from afor_trl.vmas_task import make_vmas_actor_critic, make_vmas_env
+    from afor_trl.vmas_task import deterministic_rollout, make_vmas_actor_critic, make_vmas_env
 
     state = load_checkpoint(run / "best_checkpoint.pt", "cpu")
     config = validate(config_with_overrides(state["config"]))
@@ -54,10 +52,7 @@ def goal_distance_row(run: Path) -> str:
     env = make_vmas_env(config, config.train.test_episodes, seed)
     actor, _ = make_vmas_actor_critic(env, config)
     actor.load_state_dict(state["actor"])
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
-        env.set_seed(seed)
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = env.rollout(config.task.max_steps, actor, break_when_any_done=False)
+    rollout = deterministic_rollout(env, actor, seed, config.task.max_steps)
     start = rollout["agents", "observation"][:, 0, :, 4:6].norm(dim=-1)  # [episodes, agents]
     end = rollout["next", "agents", "observation"][:, -1, :, 4:6].norm(dim=-1)
     near = end < 0.1
