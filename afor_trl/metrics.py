@@ -20,6 +20,7 @@ from torch import Tensor
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from afor_trl.modules import DeterministicActor
 from envs.corridor import Corridor
 from envs.rewards import free_width, template_width, wall_margin
 
@@ -367,6 +368,7 @@ def _collect(
 ) -> list[Episodes]:
     """The episodes of ``envs`` (at their start) stepped as one env with ``policy`` (with
     ``compact``, the ended sub-envs dropped on the way), split back per env."""
+    policy = DeterministicActor.wrap(policy)  # a trained actor: its action without its distribution
     sizes = [e.sim.num_envs for e in envs]
     starts = [_start(e.sim) for e in envs]
     if len(envs) == 1:

@@ -79,6 +79,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
 # The message-passing layer has a module of its own; its public names are importable from here.
@@ -94,6 +95,7 @@ __all__ = [
     "AFORMessagePassing",
     "AFORNetwork",
     "AFORTrunk",
+    "DeterministicActor",
     "deterministic_action",
     "make_afor_actor_critic",
     "radius_graph",
@@ -112,6 +114,93 @@ def deterministic_action(loc: Tensor, low: Tensor, high: Tensor) -> Tensor:
     """The deterministic action of the actors' TanhNormal (TorchRL's ``deterministic_sample``
     under ``ExplorationType.DETERMINISTIC``): ``low + (high − low)·(tanh(loc) + 1)/2``."""
     return low + (high - low) * (torch.tanh(loc) + 1) / 2
+
+
+class DeterministicActor:
+    """A :class:`~torchrl.modules.ProbabilisticActor`'s deterministic action (what it writes
+    under ``ExplorationType.DETERMINISTIC``) without building its distribution at every call.
+
+    ``DeterministicActor(actor)(td)`` computes the distribution's location and writes the
+    action: the location through the distribution's own transforms, as
+    :class:`~torchrl.modules.TanhNormal`'s ``deterministic_sample`` computes it (the root
+    Normal's mean is its location). Where the actor is one
+    :class:`~tensordict.nn.TensorDictModule` before its distribution (the default actor), its
+    network is called on the input tensors directly; otherwise ``actor.get_dist_params`` runs.
+    It writes the action only, no log-probability. Its first call checks this against the
+    actor's own output, bit for bit; where the two differ, or the distribution is not a
+    TanhNormal of plain location, every call runs the actor itself. The TensorDict module and
+    the TanhNormal are 40 % of a deterministic call of the default actor on an evaluation
+    batch (600 sub-envs of 5 robots: 5.2 against 3.2 ms, one thread).
+    """
+
+    def __init__(self, actor: nn.Module) -> None:
+        self.actor = actor
+        self._mode: str | None = None  # "direct", "params" or "actor", by the first call
+        self._transforms: list = []
+
+    @classmethod
+    def wrap(cls, policy):
+        """``policy`` as a :class:`DeterministicActor` when it is a probabilistic actor (a
+        ``get_dist_params`` and a distribution module last), else ``policy`` itself."""
+        if isinstance(policy, cls) or not hasattr(policy, "get_dist_params"):
+            return policy
+        head = policy.module[-1] if hasattr(policy, "module") else None
+        if getattr(head, "distribution_class", None) is None:
+            return policy
+        return cls(policy)
+
+    def __call__(self, td):
+        if self._mode is None:
+            return self._first(td)
+        if self._mode == "actor":
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                return self.actor(td)
+        td.set(self._action_key, self._action(self._loc(td, self._mode)))
+        return td
+
+    def _loc(self, td, mode: str) -> Tensor:
+        if mode == "direct":
+            net = self.actor.module[0]
+            out = net.module(*(td.get(key) for key in net.in_keys))
+            return out[self._loc_index]
+        return self.actor.get_dist_params(td).get(self._loc_key)
+
+    def _action(self, loc: Tensor) -> Tensor:
+        for transform in self._transforms:
+            loc = transform(loc)
+        return loc
+
+    def _first(self, td):
+        head = self.actor.module[-1]
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            reference = self.actor(td.clone())
+        params = self.actor.get_dist_params(td.clone())
+        dist = head.get_dist(params)
+        self._transforms = list(getattr(dist, "transforms", []))
+        names = {
+            (k[-1] if isinstance(k, tuple) else k): v
+            for k, v in zip(head.dist_keys, head.in_keys, strict=True)
+        }
+        self._loc_key, self._action_key = names.get("loc"), head.dist_sample_keys[0]
+        self._mode = "actor"
+        if not (isinstance(dist, TanhNormal) and not dist.tanh_loc and self._loc_key):
+            return reference
+        expected = reference.get(self._action_key)
+        modes = ["params"]
+        net = self.actor.module[0]
+        if len(self.actor.module) == 2 and type(net) is TensorDictModule:
+            if self._loc_key in net.out_keys:
+                self._loc_index = net.out_keys.index(self._loc_key)
+                modes.insert(0, "direct")
+        for mode in modes:
+            try:
+                action = self._action(self._loc(td.clone(), mode))
+            except Exception:  # noqa: BLE001 - a path that does not apply falls back
+                continue
+            if action.shape == expected.shape and bool(torch.equal(action, expected)):
+                self._mode = mode
+                break
+        return reference
 
 
 class AFORTrunk(nn.Module):

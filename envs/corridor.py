@@ -134,12 +134,20 @@ class Corridor:
         c = self.centreline
         a, b = c[:, None, :-1], c[:, None, 1:]  # [B, 1, K-1, 2]
         e = b - a
-        ee = (e * e).sum(-1).clamp_min(_EPS)
-        rel = points[:, :, None] - a  # [B, M, K-1, 2]
-        t = ((rel * e).sum(-1) / ee).clamp(0.0, 1.0)
-        d2 = ((rel - t[..., None] * e) ** 2).sum(-1)
+        # x and y apart, [B, M, K-1] each, four buffers reused in place: contiguous passes
+        # instead of sums over pairs (the same arithmetic, op for op).
+        ex, ey = e[..., 0], e[..., 1]
+        ee = (ex * ex + ey * ey).clamp_min(_EPS)
+        gap_x = points[:, :, None, 0] - a[..., 0]  # [B, M, K-1]: point − a, then − t·e
+        gap_y = points[:, :, None, 1] - a[..., 1]
+        t = gap_x * ex
+        tmp = gap_y * ey
+        t.add_(tmp).div_(ee).clamp_(0.0, 1.0)
+        gap_x.sub_(torch.mul(t, ex, out=tmp))
+        gap_y.sub_(torch.mul(t, ey, out=tmp))
+        d2 = gap_x.mul_(gap_x).add_(gap_y.mul_(gap_y))
         seg_len = e.norm(dim=-1)  # [B, 1, K-1]
-        d2 = torch.where(seg_len > _EPS, d2, torch.full_like(d2, float("inf")))
+        d2.masked_fill_((seg_len > _EPS).logical_not_(), float("inf"))
         k = d2.argmin(dim=-1)  # [B, M]
         tk = t.gather(-1, k[..., None]).squeeze(-1)
         cum = torch.cat([seg_len.new_zeros(c.shape[0], 1, 1), seg_len.cumsum(-1)], -1)

@@ -25,6 +25,13 @@ _NEAR_SLACK = 1e-3
 # A robot farther than this (m) from where the last distances were taken has its sub-env's
 # distances taken afresh by :meth:`WallTable.near` (a reset or a teleport).
 _NEAR_FRESH = 0.25
+# The largest float32: a ray's range on a miss before the cap (WallTable.ray_ranges).
+_LARGE = float(torch.finfo(torch.float32).max)
+# The most (ray, segment, point) terms WallTable.ray_ranges casts at once (a chunk of sub-envs):
+# 2^20, about 4 MB per buffer. On a 2-core AMD EPYC VM, 2^19 to 2^21 were within noise of each
+# other, and all sub-envs at once (9.2M terms at 4,096 sub-envs of 5 robots, 56 segments) took
+# 2.5 times as long.
+_RAY_CHUNK = 1 << 20
 
 
 class WallTable:
@@ -56,7 +63,8 @@ class WallTable:
             self._ux, self._uy = ray_dirs.t()[:, :, None, None, None]  # [R, 1, 1, 1] each
             self._safe = torch.empty(R, S, 1, B, device=dev)  # cross(u, e), kept off 0
             self._parallel = torch.empty(R, S, 1, B, dtype=torch.bool, device=dev)
-        self._ray_buffers: tuple[Tensor, ...] | None = None  # made by the first ray cast
+            self._miss = torch.empty(R, S, 1, B, device=dev)  # L where parallel, else −L
+        self._ray_buffers: tuple[Tensor, Tensor] | None = None  # made by the first ray cast
         self._bits = max(1, (S - 1).bit_length())
         # a (x, y), e (x, y), then ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2: one table, so that the
         # terms of any (segment, sub-env) pairs are gathered in one index_select (params).
@@ -94,33 +102,65 @@ class WallTable:
             parallel = denom.abs() <= 1e-9
             self._safe[..., idx] = torch.where(parallel, torch.full_like(denom, 1e-9), denom)
             self._parallel[..., idx] = parallel
+            self._miss[..., idx] = torch.where(parallel, _LARGE, -_LARGE)
 
     def ray_ranges(self, p: Tensor, ray_range: float) -> Tensor:
         """``[R, n, B]`` distance from points ``p`` ``[2, n, B]`` to the nearest wall along each
         ray, capped at ``ray_range``: the ray ``p + t·u`` meets segment ``a + s·e`` where
         ``t = cross(a − p, e) / cross(u, e)`` and ``s = cross(a − p, u) / cross(u, e)``, a hit
-        when ``t ≥ 0`` and ``0 ≤ s ≤ 1`` (parallel ones never hit)."""
+        when ``t ≥ 0`` and ``0 ≤ s ≤ 1`` (parallel ones never hit).
+
+        The hit test is float arithmetic, not boolean masks (which cost several times as much
+        per element on a CPU): ``m = max(−s, s − 1, −t)`` is positive exactly where the ray
+        misses, so ``max(t, sign(m)·L)`` (``L`` the largest float) is ``t`` on a hit and ``L``
+        on a miss; a parallel segment's table entry ``L`` (else ``−L``) lifts it likewise; the
+        nearest is the minimum, capped at ``ray_range``. The sub-envs go in chunks of at most
+        :data:`_RAY_CHUNK` (ray, segment, point) terms, so that the buffers stay in cache.
+        The same bits as the masks of :meth:`ray_ranges_masked` (``tests/test_geometry.py``);
+        about half its time on random corridors at 600 to 4,096 sub-envs of 5 robots."""
         if self._ray_dirs is None:
             raise ValueError("this WallTable casts no rays: build it with ray_dirs")
-        if self._ray_buffers is None:  # kept only by sims that cast rays
-            R, S, _, B = self._safe.shape
-            cast = (R, S, p.shape[1], B)
+        R, S, _, B = self._safe.shape
+        n = p.shape[1]
+        chunk = min(B, max(1, _RAY_CHUNK // (R * S * n)))
+        if self._ray_buffers is None or self._ray_buffers[0].shape != (4, S, n, chunk):
             self._ray_buffers = (
-                *torch.empty(4, S, p.shape[1], B, device=p.device),  # a − p (x, y), cross, tmp
-                *torch.empty(3, *cast, device=p.device),  # t, s, tmp
-                *torch.empty(2, *cast, dtype=torch.bool, device=p.device),  # hit, condition
+                torch.empty(4, S, n, chunk, device=p.device),  # a − p (x, y), cross, tmp
+                torch.empty(3, R, S, n, chunk, device=p.device),  # t, s, tmp
             )
-        rel_x, rel_y, num, num_tmp, t, s, tmp, hit, cond = self._ray_buffers
-        torch.sub(self._ax, p[0], out=rel_x)
-        torch.sub(self._ay, p[1], out=rel_y)
-        torch.mul(rel_x, self._ey, out=num)
-        torch.mul(rel_y, self._ex, out=num_tmp)
-        torch.div(num.sub_(num_tmp), self._safe, out=t)
-        torch.mul(rel_x, self._uy, out=s)
-        torch.mul(rel_y, self._ux, out=tmp)
-        s.sub_(tmp).div_(self._safe)
-        torch.ge(t, 0.0, out=hit)
-        hit.logical_and_(torch.ge(s, 0.0, out=cond)).logical_and_(torch.le(s, 1.0, out=cond))
+        pairs, casts = self._ray_buffers
+        out = p.new_empty(R, n, B)
+        for b0 in range(0, B, chunk):
+            m = min(chunk, B - b0)
+            sub = slice(b0, b0 + m)
+            rel_x, rel_y, num, num_tmp = pairs[..., :m]
+            t, s, tmp = casts[..., :m]
+            torch.sub(self._ax[..., sub], p[0, :, sub], out=rel_x)
+            torch.sub(self._ay[..., sub], p[1, :, sub], out=rel_y)
+            torch.mul(rel_x, self._ey[..., sub], out=num)
+            torch.mul(rel_y, self._ex[..., sub], out=num_tmp)
+            safe = self._safe[..., sub]
+            torch.div(num.sub_(num_tmp), safe, out=t)
+            torch.mul(rel_x, self._uy, out=s)
+            torch.mul(rel_y, self._ux, out=tmp)
+            s.sub_(tmp).div_(safe)
+            torch.sub(s, 1.0, out=tmp)
+            torch.maximum(tmp, s.neg_(), out=tmp)
+            torch.maximum(tmp, torch.neg(t, out=s), out=s)  # m: > 0 exactly on a miss
+            torch.maximum(t, s.sign_().mul_(_LARGE), out=t)
+            torch.maximum(t, self._miss[..., sub], out=t)
+            out[..., sub] = t.amin(dim=1)
+        return out.clamp_(max=ray_range)
+
+    def ray_ranges_masked(self, p: Tensor, ray_range: float) -> Tensor:
+        """:meth:`ray_ranges` with boolean masks, over all sub-envs at once: the definition,
+        each miss and each parallel segment filled with ``ray_range`` before the minimum."""
+        if self._ray_dirs is None:
+            raise ValueError("this WallTable casts no rays: build it with ray_dirs")
+        rel_x, rel_y = self._ax - p[0], self._ay - p[1]
+        t = (rel_x * self._ey).sub_(rel_y * self._ex).div(self._safe)
+        s = (rel_x * self._uy).sub_(rel_y * self._ux).div_(self._safe)
+        hit = t.ge(0.0).logical_and_(s.ge(0.0)).logical_and_(s.le(1.0))
         t.masked_fill_(hit.logical_not_(), ray_range).masked_fill_(self._parallel, ray_range)
         return t.amin(dim=1).clamp_(max=ray_range)
 

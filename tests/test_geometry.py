@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+import envs.walls as walls_module
 from envs import CorridorFormationSim
 from envs.corridor import (
     NARROWING_BREAKS,
@@ -396,3 +397,29 @@ def test_random_corridor_repeatable_under_the_same_seed() -> None:
     a.reset(mask)
     b.reset(mask)
     assert torch.equal(a.corridor.walls, b.corridor.walls)
+
+
+@pytest.mark.parametrize(
+    ("corridor", "num_envs", "n"),
+    [("random", 48, 5), ("zigzag", 300, 9), ("narrowing", 40, 3), ("bridge", 16, 7)],
+)
+def test_ray_ranges_are_the_masked_definition_bit_for_bit(corridor: str, num_envs: int, n: int):
+    """The arithmetic hit test of ``WallTable.ray_ranges``, in chunks of sub-envs (zigzag's 168
+    segments at 300 sub-envs of 9 robots: four chunks, the last one partial), gives the bits of
+    the boolean masks of ``ray_ranges_masked``, at the robots' positions and at points moved
+    off them (inside walls, outside the world), after partial resets too."""
+    sim = CorridorFormationSim(num_envs, n, "wedge", corridor, seed=n, n_rays=8, ray_range=2.0)
+    walls = sim._walls
+    if corridor == "zigzag":
+        R, S = walls._safe.shape[:2]
+        assert -(-num_envs // (walls_module._RAY_CHUNK // (R * S * n))) == 4
+    gen = torch.Generator().manual_seed(4)
+    for k in range(12):
+        sim.step(torch.rand(num_envs, n, 2, generator=gen) * 2 - 1)
+        if k == 5:
+            sim.reset(torch.rand(num_envs, generator=gen) < 0.5)
+        for shift in (0.0, 0.3, 3.0):
+            p = sim._p + shift * torch.randn(sim._p.shape, generator=gen)
+            fast, masked = walls.ray_ranges(p, 2.0), walls.ray_ranges_masked(p, 2.0)
+            assert torch.equal(fast.view(torch.int32), masked.view(torch.int32))
+            assert bool((masked < 2.0).any()) and bool((masked == 2.0).any())

@@ -18,6 +18,7 @@ import afor_trl.modules
 from afor_trl.modules import (
     AGGREGATIONS,
     AFORTrunk,
+    DeterministicActor,
     make_afor_actor_critic,
     radius_graph,
     single_pass_loss_networks,
@@ -512,3 +513,49 @@ def test_docstring_examples_run():
     result = doctest.testmod(afor_trl.modules)
     assert result.attempted > 0
     assert result.failed == 0
+
+
+def _deterministic(actor, td):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        return actor(td.clone()).get(("agents", "action"))
+
+
+@pytest.mark.parametrize(("shared_trunk", "mode"), [(False, "direct"), (True, "params")])
+def test_deterministic_actor_writes_the_actors_deterministic_action_bit_for_bit(shared_trunk, mode):
+    """The default actor's network is called directly, a shared trunk's actor through
+    get_dist_params; on every batch after the first (which checks itself against the actor)
+    the action is the actor's to the bit, and the actor's parameters may change between calls
+    (a training run's validations)."""
+    torch.manual_seed(0)
+    actor, _ = make_afor_actor_critic(
+        make_specs(), comm_radius=1.0, shared_trunk=shared_trunk, **SMALL
+    )
+    lean = DeterministicActor.wrap(actor)
+    assert isinstance(lean, DeterministicActor) and DeterministicActor.wrap(lean) is lean
+    with torch.no_grad():
+        for _ in range(4):
+            td = random_observation((5,))
+            td["agents", "observation"] *= 3.0  # some locations saturate the tanh
+            action = lean(td.clone()).get(("agents", "action"))
+            assert torch.equal(action, _deterministic(actor, td))
+            for p in actor.parameters():
+                p.add_(0.1 * torch.randn_like(p))
+    assert lean._mode == mode
+
+
+def test_deterministic_actor_runs_the_actor_where_its_distribution_is_not_a_plain_tanh_normal():
+    """A TanhNormal with ``tanh_loc`` (its location squashed first): no shortcut, the actor's
+    own call every time."""
+    torch.manual_seed(1)
+    actor, _ = make_afor_actor_critic(make_specs(), comm_radius=1.0, **SMALL)
+    actor.module[-1].distribution_kwargs["tanh_loc"] = True
+    lean = DeterministicActor(actor)
+    with torch.no_grad():
+        for _ in range(2):
+            td = random_observation((4,))
+            action = lean(td.clone()).get(("agents", "action"))
+            assert torch.equal(action, _deterministic(actor, td))
+    assert lean._mode == "actor"
+    assert DeterministicActor.wrap(lambda td: td).__class__.__name__ == "function"
