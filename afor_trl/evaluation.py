@@ -458,10 +458,11 @@ def evaluate_cells(
 ) -> list[tuple[dict[str, Any], Episodes]]:
     """:func:`evaluate_cell` on each of ``cells``: its ``(row, episodes)``, the same to the bit
     (tested), computed batched where the policies allow: a trained policy executed centrally
-    without perturbations steps the cells of one formation, team size and wall-key width as
-    one env, and drops the sub-envs whose episodes have ended
-    (:func:`~afor_trl.metrics.collect_many`). Scripted controllers (which read their env's
-    simulator) and perturbed or decentralised execution are evaluated cell by cell."""
+    without perturbations steps the cells of one formation, team size and segment class
+    (:data:`~afor_trl.metrics.PAD_SEGMENTS_UP_TO`) as one env, and drops the sub-envs whose
+    episodes have ended (:func:`~afor_trl.metrics.collect_many`). Scripted controllers
+    (which read their env's simulator) and perturbed or decentralised execution are evaluated
+    cell by cell."""
     options = dict(
         episodes=episodes,
         seed=seed,

@@ -45,6 +45,10 @@ COLLISION_FLAGS = ("robot_collision_event", "wall_collision_event")
 # a policy's matrix products over fewer rows may take another kernel and round otherwise
 # (measured: at 5 rows or fewer), which would change the episodes of its last sub-envs.
 MIN_ROWS = 32
+# collect_many steps envs of at most this many wall segments as one (the fewer padded with far
+# walls), and an env of more with those of its own count only: every sub-env's ray casts and
+# wall distances run over the batch's segment count.
+PAD_SEGMENTS_UP_TO = 64
 CFI_DELTAS = (0.5, 0.3, 0.1, 0.03)  # m, the paper's Table I
 REVERSAL_DEADBAND = 0.05  # m/s: slower sideways motion has no sign (oscillation())
 
@@ -324,7 +328,8 @@ def collect_many(
     of its episodes) with one ``actor`` that reads nothing but the TensorDict it is given (a
     trained policy; not one bound to an env's simulator), batched: the envs whose sims are
     :attr:`~envs.scenario.CorridorFormationSim.batch_exact` and alike (team, formation,
-    options, wall-key width) are stepped as one
+    options; those of at most :data:`PAD_SEGMENTS_UP_TO` wall segments together, others with
+    their own segment count) are stepped as one
     (:meth:`~envs.scenario.CorridorFormationSim.concatenate`), and the sub-envs whose
     episodes have ended are dropped from the batch whenever they are half of it, down to
     :data:`MIN_ROWS` robots; other envs, and envs of fewer robots, are collected one by one.
@@ -338,14 +343,15 @@ def collect_many(
         if not sim.batch_exact or sim.num_envs * sim.n < MIN_ROWS:
             out[k] = _collect([env], actor, max_steps, compact=False)[0]
             continue
-        # what CorridorFormationSim.concatenate needs alike
+        # what CorridorFormationSim.concatenate needs alike, and the segment class
+        S = sim._walls.num_segments
         key = (
             sim.n,
             sim.cfg,
             sim.device,
             sim.formation_name,
-            sim._walls.key_bits,
             sim.offsets.flatten().tolist(),
+            0 if S <= PAD_SEGMENTS_UP_TO else S,
         )
         for alike, members in groups:
             if alike == key:

@@ -1,6 +1,6 @@
 """Wall time of a training run's end-of-run test: every test cell evaluated one after another
 (``evaluate_cell`` on each) against the batched evaluation (``evaluate``: the cells of one team
-size and wall-key width stepped as one env, ended episodes dropped from it).
+size and segment class stepped as one env, ended episodes dropped from it).
 
 The two take turns, a whole test each, so that both see the same load on a shared machine; the
 script prints each one's time per turn, the median of the paired ratios, and checks that the

@@ -172,9 +172,11 @@ class CorridorFormationSim:
             self._wh = torch.zeros(half.shape[1], self.num_envs, device=self.device)
         self._wh[:, idx] = half.t()
 
-    def _alloc(self) -> None:
-        """The state tensors and the engine's parts. Internal layout: sub-envs innermost
-        (:mod:`envs.batched`); the public ``[B, n, ...]`` attributes are views of these."""
+    def _alloc(self, key_bits: Tensor | None = None) -> None:
+        """The state tensors and the engine's parts (``key_bits``: each sub-env's wall-key
+        width, :attr:`envs.walls.WallTable.key_bits`; by default its segment count's). Internal
+        layout: sub-envs innermost (:mod:`envs.batched`); the public ``[B, n, ...]`` attributes
+        are views of these."""
         cfg, B, n, dev = self.cfg, self.num_envs, self.n, self.device
         self._p = torch.zeros(2, n, B, device=dev)
         self._v = torch.zeros(2, n, B, device=dev)
@@ -193,7 +195,7 @@ class CorridorFormationSim:
         if cfg.n_rays:
             ang = 2 * math.pi * torch.arange(cfg.n_rays, device=dev) / cfg.n_rays
             self._ray_dirs = torch.stack([ang.sin(), ang.cos()], -1)  # first ray points along +y
-        self._walls = WallTable(self.corridor.walls, n, self._ray_dirs)
+        self._walls = WallTable(self.corridor.walls, n, self._ray_dirs, key_bits)
         self._d = self.desired[:, :, None].expand(n, n, B).contiguous()
         self._template_width = rewards.template_width(self.offsets)  # W*, once
         self._off = self.offsets.t()[:, :, None].expand(2, n, B).contiguous()
@@ -352,7 +354,7 @@ class CorridorFormationSim:
         self._terms = {k: t.to(self.device).clone() for k, t in state["terms"].items()}
         for k in self._CORRIDOR_STATE:
             setattr(self.corridor, k, state["corridor"][k].to(self.device).clone())
-        self._walls = WallTable(self.corridor.walls, self.n, self._ray_dirs)
+        self._walls = WallTable(self.corridor.walls, self.n, self._ray_dirs, self._walls.key_bits)
         self._set_gates(torch.arange(self.num_envs, device=self.device))
         self._cache = {}
 
@@ -375,15 +377,15 @@ class CorridorFormationSim:
         of different vertex counts are padded: a repeated exit vertex, waypoints that lead
         straight to the goal, and wall segments far outside the world that no distance, ray,
         braking check or move can reach. The nearest-wall search breaks exact ties on the
-        segment's index within a key of ``(S − 1).bit_length()`` low bits
-        (:class:`~envs.walls.WallTable`), so sims whose segment counts need different key
-        widths are refused: concatenate those apart. A reset of the result keeps each
+        segment's index within a key of ``(S − 1).bit_length()`` low bits of the sub-env's own
+        segment count (:attr:`envs.walls.WallTable.key_bits`, kept through padding), so that
+        sims of any segment counts concatenate to the bit. A reset of the result keeps each
         sub-env's corridor (none is redrawn) and draws its start jitter from the result's own
         generator (seeded with 0).
 
         Raises:
-            ValueError: no sims, sims of different teams, formations, options, devices or key
-                widths, or an index out of range.
+            ValueError: no sims, sims of different teams, formations, options or devices, or
+                an index out of range.
         """
         if not sims:
             raise ValueError("concatenate needs at least one sim")
@@ -399,7 +401,6 @@ class CorridorFormationSim:
                 ("options", s.cfg, first.cfg),
                 ("device", s.device, first.device),
                 ("formation", s.formation_name, first.formation_name),
-                ("wall key width", s._walls.key_bits, first._walls.key_bits),
             ):
                 if mine != theirs:
                     raise ValueError(
@@ -417,7 +418,7 @@ class CorridorFormationSim:
             _full(s.corridor, s.num_envs).index(i) for s, i in zip(sims, index, strict=True)
         ]
         K = max(c.centreline.shape[1] for c in corridors)
-        S = max(c.walls.shape[1] for c in corridors)  # the same key width as every sim's
+        S = max(c.walls.shape[1] for c in corridors)
         out = object.__new__(cls)
         for name in (
             "cfg",
@@ -443,7 +444,8 @@ class CorridorFormationSim:
             torch.cat([c.world for c in corridors]),
             torch.cat([_far_walls(c, S, 1000.0 + first.cfg.ray_range) for c in corridors]),
         )
-        out._alloc()
+        bits = [s._walls.key_bits.index_select(0, i) for s, i in zip(sims, index, strict=True)]
+        out._alloc(torch.cat(bits))
         state = {}
         for k in (*first._state_keys, *(f"terms/{t}" for t in REWARD_TERMS)):
             parts = []

@@ -54,7 +54,13 @@ class WallTable:
     (:mod:`envs.braking`) then checks each robot against those segments only.
     """
 
-    def __init__(self, walls: Tensor, n: int, ray_dirs: Tensor | None = None) -> None:
+    def __init__(
+        self,
+        walls: Tensor,
+        n: int,
+        ray_dirs: Tensor | None = None,
+        key_bits: Tensor | None = None,
+    ) -> None:
         B, S = walls.shape[:2]
         dev = walls.device
         self._ray_dirs = ray_dirs
@@ -66,6 +72,23 @@ class WallTable:
             self._miss = torch.empty(R, S, 1, B, device=dev)  # L where parallel, else −L
         self._ray_buffers: tuple[Tensor, Tensor] | None = None  # made by the first ray cast
         self._bits = max(1, (S - 1).bit_length())
+        # Each sub-env's key width: its own segment count's (key_bits), which a concatenation
+        # of sims with fewer segments keeps, its extra segments padding far outside the world.
+        own = torch.full((B,), self._bits, dtype=torch.long, device=dev)
+        self._env_bits = own if key_bits is None else key_bits.to(dev, torch.long).clone()
+        if self._env_bits.shape != (B,) or bool(
+            ((self._env_bits < 1) | (self._env_bits > self._bits)).any()
+        ):
+            raise ValueError(
+                f"key_bits must be [{B}] integers in [1, {self._bits}] (the table's {S} "
+                f"segments), got {tuple(self._env_bits.shape)}"
+            )
+        self._uniform = bool((self._env_bits == self._bits).all())
+        if not self._uniform:
+            low = (1 << self._env_bits) - 1  # [B]
+            self._key_low = low.to(torch.int32)[None, :]  # [1, B]
+            self._key_high = (~low).to(torch.int32)[None, None, :]  # [1, 1, B]
+            self._near_scale = 1 + torch.pow(2.0, self._env_bits - 20).float()  # [B]
         # a (x, y), e (x, y), then ex/|e|^2, ey/|e|^2, -(a.e)/|e|^2: one table, so that the
         # terms of any (segment, sub-env) pairs are gathered in one index_select (params).
         self._params = torch.empty(7, S, 1, B, device=dev)
@@ -170,10 +193,13 @@ class WallTable:
         return torch.stack(self.vectors_to(self._params, *p.unbind(0)))
 
     @property
-    def key_bits(self) -> int:
-        """The low bits of the nearest-segment key that hold a segment's index
-        (``(S − 1).bit_length()``, at least 1): tables of equal key width break ties alike."""
-        return self._bits
+    def key_bits(self) -> Tensor:
+        """``[B]`` the low bits of each sub-env's nearest-segment key that hold a segment's
+        index: ``(S − 1).bit_length()`` (at least 1) of its own segment count ``S``, which
+        decides how exact ties between segments break. A table of more segments keeps a
+        sub-env's own width (``key_bits`` of the constructor) where its extra segments lie far
+        outside the world, so that sims of different segment counts concatenate to the bit."""
+        return self._env_bits
 
     @property
     def num_segments(self) -> int:
@@ -217,7 +243,8 @@ class WallTable:
         fresh = self._near_stale | moved2.amax(dim=0).gt(_NEAR_FRESH**2)
         bound = moved2.sqrt_().add_(reach).add_(slack)
         # The buffered keys are d² with their lowest `bits` bits replaced: 2^(bits − 23) apart.
-        near = self._t < bound.mul_(bound).mul_(1 + 2.0 ** (self._bits - 20))
+        scale = 1 + 2.0 ** (self._bits - 20) if self._uniform else self._near_scale
+        near = self._t < bound.mul_(bound).mul_(scale)
         envs = fresh.nonzero().squeeze(1)
         if envs.numel():
             sub = self._near_fresh(
@@ -244,9 +271,13 @@ class WallTable:
         torch.sub(self._ax, px, out=dx).addcmul_(t, self._ex)
         torch.sub(self._ay, py, out=dy).addcmul_(t, self._ey)
         torch.mul(dx, dx, out=t).addcmul_(dy, dy)
-        bits = self._bits
-        key = self._key.bitwise_and_(~((1 << bits) - 1)).bitwise_or_(self._index)
-        k = key.amin(dim=0).bitwise_and_((1 << bits) - 1).long()
+        if self._uniform:
+            low = (1 << self._bits) - 1
+            key = self._key.bitwise_and_(~low).bitwise_or_(self._index)
+            k = key.amin(dim=0).bitwise_and_(low).long()
+        else:  # each sub-env's own key width
+            key = self._key.bitwise_and_(self._key_high).bitwise_or_(self._index)
+            k = key.amin(dim=0).bitwise_and_(self._key_low).long()
         vec = self._d.gather(1, k.expand(2, 1, *k.shape)).squeeze(1)
         # For near(): the keys (d² with their lowest bits replaced, as floats) and the points.
         if self._near_points is None or self._near_points.shape != p.shape:

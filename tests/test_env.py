@@ -393,19 +393,23 @@ def _state(sim) -> dict:
 
 @pytest.mark.parametrize("features", [None, ["velocity", "rays", "in_corridor", "blocked"]])
 def test_concatenated_sims_step_like_their_parts_bit_for_bit(features) -> None:
-    """A random and a curved corridor (different vertex and wall counts, the same key width),
-    with the braking layer: every step of the concatenation is each part's, exactly, also
-    after part of it is selected mid-episode."""
+    """A random, a curved, a bridge and a zigzag corridor (different vertex and wall counts:
+    56, 60, 10 and 168 segments, wall-key widths 6, 6, 4 and 8), with the braking layer: every
+    step of the concatenation is each part's, exactly, also after part of it is selected
+    mid-episode; each sub-env keeps its own key width."""
     options = {"safety": "brake", "max_steps": 400}
     if features:
         options.update(features=features, n_rays=8)
     parts = [
         CorridorFormationSim(7, 4, "wedge", "random", seed=1, **options),
         CorridorFormationSim(5, 4, "wedge", "curved", seed=2, **options),
+        CorridorFormationSim(3, 4, "wedge", "bridge", seed=3, **options),
+        CorridorFormationSim(3, 4, "wedge", "zigzag", seed=4, **options),
     ]
-    assert parts[0].corridor.walls.shape[1] != parts[1].corridor.walls.shape[1]
+    assert [int(s._walls.key_bits[0]) for s in parts] == [6, 6, 4, 8]
     both = CorridorFormationSim.concatenate(parts)
-    assert both.num_envs == 12 and both.batch_exact
+    assert both.num_envs == 18 and both.batch_exact
+    assert both._walls.key_bits.tolist() == [6] * 12 + [4] * 3 + [8] * 3
     generator = torch.Generator().manual_seed(0)
     greedy = SCRIPTED["greedy"]()
     for step in range(220):
@@ -420,10 +424,11 @@ def test_concatenated_sims_step_like_their_parts_bit_for_bit(features) -> None:
         mine = _state(both)
         for key, value in mine.items():
             assert torch.equal(torch.cat([_state(s)[key] for s in parts]), value), (step, key)
-        if step == 80:  # the last three sub-envs of the random part and the curved ones
-            keep = torch.tensor([4, 5, 6, 7, 8, 9, 10, 11])
+        if step == 80:  # the last three sub-envs of the random part and all the others
+            keep = torch.arange(4, 18)
             both = both.select(keep)
-            parts = [parts[0].select(torch.tensor([4, 5, 6])), parts[1]]
+            parts = [parts[0].select(torch.tensor([4, 5, 6])), *parts[1:]]
+            assert both._walls.key_bits.tolist() == [6] * 8 + [4] * 3 + [8] * 3
     assert both.reached.any(), "the test meets goals, not only walls"
     both.reset()  # a reset keeps the corridors
     assert torch.equal(
@@ -433,10 +438,6 @@ def test_concatenated_sims_step_like_their_parts_bit_for_bit(features) -> None:
 
 def test_concatenate_refuses_sims_that_differ() -> None:
     random = CorridorFormationSim(2, 3, "wedge", "random", seed=0)
-    with pytest.raises(ValueError, match="wall key width"):
-        CorridorFormationSim.concatenate(
-            [random, CorridorFormationSim(2, 3, "wedge", "narrowing", seed=0)]
-        )
     with pytest.raises(ValueError, match="team size"):
         CorridorFormationSim.concatenate(
             [random, CorridorFormationSim(2, 4, "wedge", "random", seed=0)]

@@ -616,17 +616,18 @@ def test_a_stalled_robot_fails_and_the_row_says_what_was_perturbed(tmp_path):
 
 
 def test_the_batched_evaluation_gives_the_cell_by_cell_rows_to_the_bit(monkeypatch):
-    """evaluate() steps the cells of one team size and wall-key width as one env and drops
+    """evaluate() steps the cells of one team size as one env (four corridors of 56, 60, 26
+    and 18 wall segments: wall-key widths 6 and 5, one env; zigzag's 168 in another) and drops
     ended episodes from it; each row is still evaluate_cell's on that cell alone, for each
     seeding, over two training seeds."""
     from envs.scenario import CorridorFormationSim
 
     folder = REPO / "checkpoints" / "default"
     method = load_method([folder / f"afor_wedge_n3-5-7-9_random_s{s}.pt" for s in (0, 1)])
-    cells = [  # two groups of two corridors (wall-key widths 6 and 5)
+    cells = [
         c
         for c in run_test_cells(method.config)
-        if c[2] == 3 and c[0] in ("random", "curved", "narrowing", "user")
+        if c[2] == 3 and c[0] in ("random", "curved", "narrowing", "user", "zigzag")
     ]
     calls = {"concatenate": [], "select": 0}
     concatenate, select = CorridorFormationSim.concatenate, CorridorFormationSim.select
@@ -643,7 +644,7 @@ def test_the_batched_evaluation_gives_the_cell_by_cell_rows_to_the_bit(monkeypat
     monkeypatch.setattr(CorridorFormationSim, "select", counting_select)
     for seeding in ("run", "shared"):
         batched = evaluate(method, cells, episodes=11, seeding=seeding)  # ≥ MIN_ROWS robots
-        assert max(calls["concatenate"]) >= 2 and calls["select"] > 0  # it did batch
+        assert max(calls["concatenate"]) == 4 and calls["select"] > 0  # it did batch
         calls["concatenate"].clear()
         one_by_one = [evaluate_cell(method, c, episodes=11, seeding=seeding)[0] for c in cells]
         assert not calls["concatenate"]

@@ -18,6 +18,7 @@ from envs.corridor import (
     segment_distance,
     staircase,
 )
+from envs.walls import WallTable
 
 REF_WORLD = (-2.0, 2.0, -2.5, 2.5)
 RADIUS = 0.13
@@ -423,3 +424,12 @@ def test_ray_ranges_are_the_masked_definition_bit_for_bit(corridor: str, num_env
             fast, masked = walls.ray_ranges(p, 2.0), walls.ray_ranges_masked(p, 2.0)
             assert torch.equal(fast.view(torch.int32), masked.view(torch.int32))
             assert bool((masked < 2.0).any()) and bool((masked == 2.0).any())
+
+
+def test_wall_table_refuses_key_widths_that_do_not_fit_its_segments():
+    walls = CorridorFormationSim(2, 3, "wedge", "narrowing", seed=0).corridor.walls  # 26
+    assert WallTable(walls, 3).key_bits.tolist() == [5, 5]
+    assert WallTable(walls, 3, key_bits=torch.tensor([3, 5])).key_bits.tolist() == [3, 5]
+    for bad in (torch.tensor([6, 5]), torch.tensor([0, 5]), torch.tensor([5, 5, 5])):
+        with pytest.raises(ValueError, match="key_bits"):
+            WallTable(walls, 3, key_bits=bad)
