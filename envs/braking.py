@@ -38,6 +38,9 @@ __all__ = ["BrakingLayer"]
 # Rounds of removing the most exceeded cap, one constraint per robot each; a command still
 # past a cap after them is stopped by the blocked-move dynamics (envs.dynamics).
 BRAKING_ROUNDS = 4
+# Between rounds the layer drops the (segment, robot) pairs that can no longer bind only from
+# a longer list than this: below it the dozen tensor ops of the drop cost more than they save.
+_PRUNE_ABOVE = 2048
 
 
 def _at_least_one(pairs: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
@@ -144,9 +147,11 @@ class BrakingLayer:
                 by_wall, wall_uy.index_select(0, first), team_uy.gather(0, j[None])[0]
             )
             c = torch.stack([cx - along_x * worst, cy - along_y * worst])
-            if rnd + 1 < BRAKING_ROUNDS:
+            if rnd + 1 < BRAKING_ROUNDS and count > _PRUNE_ABOVE:
                 # A robot with nothing exceeded is done (its command stays); of the others,
                 # a segment whose cap is above the command's new speed cannot bind again.
+                # (Kept, such pairs' excess clamps to 0 and changes nothing: a short list
+                # is cheaper stepped through whole.)
                 speed = dot(c, c).sqrt_().mul_(1 + 1e-4).add_(1e-6)
                 live = wall_cap.lt(speed.masked_fill_(~active, -1.0).index_select(0, robot))
                 kept = live.nonzero().squeeze(1)
