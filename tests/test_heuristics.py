@@ -3,6 +3,8 @@ corridor is narrower than its rigid formation, as the paper's L&F does; the refe
 template scaled to the usable width, and with the braking layer solves ``narrowing`` with a
 higher CFI than L&F and greedy."""
 
+import functools
+
 import pytest
 import torch
 
@@ -11,7 +13,7 @@ from afor_trl.evaluation import evaluate_cell, scripted_method, user_corridor
 from afor_trl.metrics import shape_integrity
 from envs import Corridor, CorridorFormationSim
 from envs.formations import slots_at
-from envs.heuristics import FeedbackReference, LeaderFollower, Reference
+from envs.heuristics import SCRIPTED, FeedbackReference, LeaderFollower, Reference
 from envs.rewards import wall_margin
 
 
@@ -133,6 +135,42 @@ def test_reference_squeezes_a_line_into_an_echelon():
     assert float(shape_integrity(local[0], sim.offsets)) == pytest.approx(1.0, abs=1e-4)
 
 
+@pytest.mark.parametrize("n", [3, 5, 9])
+def test_a_squeezed_line_folds_into_a_chevron_that_keeps_the_spacing(n):
+    sim = CorridorFormationSim(1, n, "line", "narrowing", seed=0)
+    chevron, echelon = Reference(fold="chevron"), Reference(fold="echelon")
+    assert FeedbackReference()._chevron(torch.ones(n, n, dtype=torch.bool))  # auto: the line
+    d = 2 * sim.cfg.radius + chevron.clearance
+    middle = n // 2
+    w_star = float(sim.offsets[:, 0].max() - sim.offsets[:, 0].min())
+    folded = 0
+    for fraction in (1.0, 0.7, 0.4, 0.2, 0.05, 0.0):
+        t = torch.tensor([fraction * w_star])
+        local = chevron.team_slots(sim, t, t)[0]
+        across, along = local[:, 0], local[:, 1]
+        assert float(across.max() - across.min()) == pytest.approx(float(t), abs=1e-5)
+        pair = torch.cdist(local, local) + 10 * torch.eye(n)
+        assert float(pair.min()) >= d - 1e-5, fraction
+        ech = echelon.team_slots(sim, t, t)[0, :, 1]
+        assert float(along.max() - along.min()) <= float(ech.max() - ech.min()) + 1e-5
+        if float(along.max() - along.min()) > 1e-6:  # folded: the middle robot ahead of all
+            folded += 1
+            others = along.masked_fill(torch.arange(n) == middle, -torch.inf)
+            assert float(along[middle]) > float(others.max())
+    assert folded >= 3
+    with pytest.raises(ValueError, match="fold"):
+        Reference(fold="zigzag")
+
+
+def test_chevron_folds_leave_the_wedge_and_the_circle_as_they_were():
+    for formation in ("wedge", "circle"):
+        sim = CorridorFormationSim(1, 7, formation, "narrowing", seed=0)
+        for width in (1.0, 0.4, 0.1):
+            t = torch.tensor([width])
+            auto = FeedbackReference().team_slots(sim, t, t)
+            assert torch.equal(auto, Reference(fold="echelon").team_slots(sim, t, t))
+
+
 def test_reference_is_deterministic():
     positions = []
     for _ in range(2):
@@ -223,7 +261,10 @@ def test_feedback_reference_projects_points_on_the_path_to_their_arc_length():
 
 
 @pytest.mark.parametrize("formation", ["wedge", "line"])
-def test_feedback_reference_solves_narrowing_with_the_reference_s_formation(formation):
-    feedback, ref = scripted_row("feedback", formation), scripted_row("reference", formation)
+def test_feedback_reference_solves_narrowing_with_the_reference_s_formation(formation, monkeypatch):
+    # With the reference's folds (the echelon): the feedback law keeps its formation.
+    monkeypatch.setitem(SCRIPTED, "feedback", functools.partial(FeedbackReference, fold="echelon"))
+    feedback = scripted_row("feedback", formation)
+    ref = scripted_row("reference", formation)
     assert feedback["sr"] == 100.0
     assert feedback["cfi"]["0.5"] > ref["cfi"]["0.5"] - 3
