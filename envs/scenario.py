@@ -731,8 +731,11 @@ class CorridorFormationSim:
     def observation(self) -> Tensor:
         """``[B, n, obs_dim]`` the configured features (:data:`envs.features.FEATURE_REGISTRY`),
         concatenated in ``cfg.features`` order."""
-        blocks = [compute(self) for compute in self._features]
-        return torch.cat(blocks, dim=0).permute(2, 1, 0).contiguous()
+        planes = torch.cat([compute(self) for compute in self._features], 0)  # [F, n, B]
+        # [F, n, B] -> [F, B, n] -> a 2-D transpose [F, B·n] -> [B·n, F]: torch's blocked
+        # 2-D transpose makes this about 2x one 3-D permuting copy (the same values).
+        flat = planes.transpose(1, 2).contiguous().view(planes.shape[0], -1)
+        return flat.t().contiguous().view(self.num_envs, self.n, planes.shape[0])
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,

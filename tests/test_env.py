@@ -78,6 +78,8 @@ def test_invariant_and_custom_features() -> None:
     torch.testing.assert_close(obs[..., 5:7], sim.wall_vec)
     torch.testing.assert_close(obs[..., 7:9], to_target / to_target.norm(dim=-1, keepdim=True))
     torch.testing.assert_close(obs[..., 9:11], sim.offsets.expand(2, 4, 2))
+    planes = torch.cat([compute(sim) for compute in sim._features])  # [F, n, B], in order
+    assert obs.is_contiguous() and torch.equal(obs, planes.permute(2, 1, 0))
     # After moving the robots by hand, the features follow the new positions.
     sim.pos = sim.pos.contiguous() + torch.tensor([0.05, 0.0])
     obs = sim.observation()
