@@ -211,6 +211,7 @@ class CorridorFormationSim:
         self._pair_w = rewards.pair_weights(pair_mask, B, dev)
         self._weights = {k: w for k, w in cfg.reward.weights().items() if w}
         self._features = tuple(FEATURE_REGISTRY[f].compute for f in cfg.features)
+        self._obs_work: tuple[Tensor, Tensor] | None = None  # observation()'s buffers
         self.obs_dim = sum(feature_size(f, cfg.n_rays) for f in cfg.features)
 
     # ---------------------------------------------------------------------------------------
@@ -731,11 +732,19 @@ class CorridorFormationSim:
     def observation(self) -> Tensor:
         """``[B, n, obs_dim]`` the configured features (:data:`envs.features.FEATURE_REGISTRY`),
         concatenated in ``cfg.features`` order."""
-        planes = torch.cat([compute(self) for compute in self._features], 0)  # [F, n, B]
+        blocks = [compute(self) for compute in self._features]  # [k, n, B] each
+        F = sum(block.shape[0] for block in blocks)
         # [F, n, B] -> [F, B, n] -> a 2-D transpose [F, B·n] -> [B·n, F]: torch's blocked
-        # 2-D transpose makes this about 2x one 3-D permuting copy (the same values).
-        flat = planes.transpose(1, 2).contiguous().view(planes.shape[0], -1)
-        return flat.t().contiguous().view(self.num_envs, self.n, planes.shape[0])
+        # 2-D transpose makes this about 2x one 3-D permuting copy (the same values). The two
+        # intermediates live in buffers reused between steps; only the result is new.
+        work = self._obs_work
+        if work is None or work[0].shape != (F, self.n, self.num_envs):
+            planes = blocks[0].new_empty((F, self.n, self.num_envs))
+            work = self._obs_work = (planes, planes.new_empty((F, self.num_envs, self.n)))
+        planes, swapped = work
+        torch.cat(blocks, 0, out=planes)
+        swapped.copy_(planes.transpose(1, 2))
+        return swapped.view(F, -1).t().contiguous().view(self.num_envs, self.n, F)
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,
