@@ -300,9 +300,9 @@ class Reference:
         (``fold``): into an echelon (each robot, left to right, ahead of its left neighbour by
         what restores ``d``) or a chevron (:meth:`_chevron_steps`), and the along axis
         stretches until every pair of different rows is ``d`` apart too. Centred on the
-        centroid, shifted across only where the team's extent
-        would leave ``usable``, and forward only where its back would lie more than ``room``
-        ``[B]`` (m) behind the centroid."""
+        centroid, shifted across only where the team's extent would leave ``usable``, and
+        forward only where its back would lie more than ``room`` ``[B]`` (m) behind the
+        centroid."""
         off = sim.offsets
         x, y = off[:, 0], off[:, 1]
         w_star = float(x.max() - x.min())
