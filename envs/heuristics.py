@@ -174,8 +174,10 @@ class Reference:
             robot, left to right, ahead of its left neighbour: a line turns into a slanted
             line, which keeps CFI's shape term ε, up to rotation), ``chevron`` (the row's
             middle robot leads, the others follow outwards on both sides: half the echelon's
-            length along the corridor), ``auto`` (chevrons where a row holds three robots or
-            more, i.e. the line; echelons for the rows of two of the wedge and the circle).
+            length along the corridor where the team is squeezed to half its width, the same
+            length, a single file, at zero width), ``auto`` (chevrons where a row holds three
+            robots or more, i.e. the line; echelons for the rows of two of the wedge and the
+            circle).
     """
 
     cruise: float = 0.5
