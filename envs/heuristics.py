@@ -356,12 +356,12 @@ class Reference:
         chevron; at zero width a single file)."""
         n = x.shape[0]
         centre = (row.float() @ x) / row.float().sum(1)  # each robot's row middle
-        rank = (x - centre).abs()
-        order = sorted(range(n), key=lambda i: (round(float(rank[i]), 6), -float(x[i])))
+        rank, xs, same = (x - centre).abs().tolist(), x.tolist(), row.tolist()  # no syncs below
+        order = sorted(range(n), key=lambda i: (round(rank[i], 6), -xs[i]))
         h = sx.new_zeros(sx.shape[0], n)
         placed: list[int] = []
         for i in order:
-            mates = [j for j in placed if bool(row[i, j])]
+            mates = [j for j in placed if same[i][j]]
             if mates:
                 need = _spacing_step(sx[:, None] * dx[i, mates], d)  # [B, m]
                 h[:, i] = (h[:, mates] - need).amin(-1)
