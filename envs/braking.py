@@ -25,8 +25,6 @@ its acceleration limit.
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
@@ -38,18 +36,8 @@ __all__ = ["BrakingLayer"]
 # Rounds of removing the most exceeded cap, one constraint per robot each; a command still
 # past a cap after them is stopped by the blocked-move dynamics (envs.dynamics).
 BRAKING_ROUNDS = 4
-# Between rounds the layer drops the (segment, robot) pairs that can no longer bind only from
-# a longer list than this: below it the dozen tensor ops of the drop cost more than they save.
-_PRUNE_ABOVE = 2048
-
-
-def _at_least_one(pairs: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
-    """``(robot, u_x, u_y, cap)`` of the (segment, robot) pairs, or, with none, one pair that
-    never binds (robot 0, an infinite cap)."""
-    if pairs[0].numel():
-        return pairs
-    robot, ux, uy, cap = pairs
-    return robot.new_zeros(1), ux.new_zeros(1), uy.new_zeros(1), cap.new_full((1,), math.inf)
+# The low half of a constraint's rank key (BrakingLayer._rounds): 2³² − 1 less its place.
+_LOW = 0xFFFFFFFF
 
 
 class BrakingLayer:
@@ -78,7 +66,7 @@ class BrakingLayer:
         self.decel = 0.5 * a_max  # the braking curve's deceleration a
         self.max_dv = a_max * dt
         self.self_pair = self_pair
-        self._pairs: tuple | None = None  # _pair_tables' tables, for one [S, n, B] shape
+        self._order: Tensor | None = None  # _low's table
 
     def __call__(
         self, command: Tensor, position: Tensor, velocity: Tensor, walls: WallTable
@@ -104,10 +92,7 @@ class BrakingLayer:
         # The segments near each robot, as a list of (segment, robot) pairs in the dense
         # layout's order (by segment, then robot): robot i·B + b, column s·B + b of the walls.
         speed = dot(command, command).sqrt_()
-        near = walls.near(position, self.reach(speed))
-        pair = near.view(-1).nonzero().squeeze(1)
-        robot_of, column_of = self._pair_tables(near.shape, near.device)
-        robot, column = robot_of.index_select(0, pair), column_of.index_select(0, pair)
+        robot, column = walls.near_pairs(position, self.reach(speed))
         # Row by row: a 1-D index_select is several times cheaper than one across rows.
         px, py = (x.index_select(0, robot) for x in position.reshape(2, N))
         params = [x.index_select(0, column) for x in walls.params]
@@ -117,46 +102,61 @@ class BrakingLayer:
         wall_cap = torch.minimum(wall_gap.mul(2 * a).sqrt_(), wall_gap / dt)
         pairs = (robot, wx.div_(wall_d), wy.div_(wall_d), wall_cap)
 
-        c = command.reshape(2, N)
-        for rnd in range(BRAKING_ROUNDS):
-            robot, wall_ux, wall_uy, wall_cap = pairs = _at_least_one(pairs)
-            cx, cy = c.unbind(0)
+        return self._rounds(command.reshape(2, N), team_ux, team_uy, team_cap, pairs).view(2, n, B)
+
+    def _rounds(
+        self,
+        c: Tensor,
+        team_ux: Tensor,
+        team_uy: Tensor,
+        team_cap: Tensor,
+        pairs: tuple[Tensor, Tensor, Tensor, Tensor],
+    ) -> Tensor:
+        """The rounds of :meth:`dense` for commands ``c`` ``[2, N]`` (robot ``i·B + b``) against
+        their teammates (directions and caps ``[n, N]``) and the (segment, robot) ``pairs``
+        ``(robot, u_x, u_y, cap)``; ``c`` itself where nothing binds.
+
+        Every constraint has a place in one order: teammate ``j`` of robot ``i`` at ``j·N + i``,
+        then the pairs, so that a robot's constraints come in :meth:`dense`'s order (teammates,
+        then segments by index). A robot's worst constraint is its largest int64 key: the excess's
+        bits (order-preserving for floats >= 0) above, ``2³² − 1`` less the place below, so that
+        of equal excesses the first constraint wins. Its teammates' worst is a max over ``[n,
+        N]`` (the first of equal maxima), keyed; the pairs' keys are then reduced into it."""
+        n, N = team_cap.shape
+        robot, wall_ux, wall_uy, wall_cap = pairs
+        dirs_x = torch.cat([team_ux.reshape(-1), wall_ux])  # by place
+        dirs_y = torch.cat([team_uy.reshape(-1), wall_uy])
+        low = self._low(n * N + robot.numel(), c.device)  # 2³² − 1 − place
+        team_low, wall_low = low[:N], low[n * N :]
+        cx, cy = c.unbind(0)
+        moved = False
+        for _ in range(BRAKING_ROUNDS):
             team = (team_ux * cx).add_(team_uy * cy).sub_(team_cap).clamp_(min=0)  # [n, N]
             team_worst, j = team.max(dim=0)  # the first of equal maxima
-            wall = (wall_ux * cx.index_select(0, robot)).add_(wall_uy * cy.index_select(0, robot))
-            wall.sub_(wall_cap).clamp_(min=0)
-            # Each pair's excess is ranked by one int64 key: the excess's bits (order-preserving
-            # for floats >= 0) above, the pair's place from the end below, so that a robot's
-            # largest key holds its largest excess and, of equal ones, the first pair's place.
-            count = robot.numel()
-            key = wall.view(torch.int32).long().bitwise_left_shift_(32)
-            key.add_(torch.arange(count, 0, -1, device=key.device))
-            best = torch.zeros_like(j).scatter_reduce_(0, robot, key, "amax")  # [N]
-            wall_worst = best.bitwise_right_shift(32).int().view(torch.float32)
-            worst = torch.maximum(team_worst, wall_worst)
-            active = worst.gt(0)
-            if not bool(active.any()):
+            best = team_worst.view(torch.int32).long().bitwise_left_shift_(32)
+            best.add_(j.mul_(-N).add_(team_low))
+            if robot.numel():
+                wall = (wall_ux * cx.index_select(0, robot)).add_(
+                    wall_uy * cy.index_select(0, robot)
+                )
+                wall = wall.sub_(wall_cap).clamp_(min=0)
+                key = wall.view(torch.int32).long().bitwise_left_shift_(32).add_(wall_low)
+                best.scatter_reduce_(0, robot, key, "amax")
+            worst = best.bitwise_right_shift(32).int().view(torch.float32)
+            if not bool(worst.gt(0).any()):
                 break
-            # A segment wins only above every teammate (these come first in the order).
-            first = best.bitwise_and_(0xFFFFFFFF).neg_().add_(count).clamp_(0, count - 1)
-            by_wall = wall_worst > team_worst
-            along_x = torch.where(
-                by_wall, wall_ux.index_select(0, first), team_ux.gather(0, j[None])[0]
-            )
-            along_y = torch.where(
-                by_wall, wall_uy.index_select(0, first), team_uy.gather(0, j[None])[0]
-            )
-            c = torch.stack([cx - along_x * worst, cy - along_y * worst])
-            if rnd + 1 < BRAKING_ROUNDS and count > _PRUNE_ABOVE:
-                # A robot with nothing exceeded is done (its command stays); of the others,
-                # a segment whose cap is above the command's new speed cannot bind again.
-                # (Kept, such pairs' excess clamps to 0 and changes nothing: a short list
-                # is cheaper stepped through whole.)
-                speed = dot(c, c).sqrt_().mul_(1 + 1e-4).add_(1e-6)
-                live = wall_cap.lt(speed.masked_fill_(~active, -1.0).index_select(0, robot))
-                kept = live.nonzero().squeeze(1)
-                pairs = tuple(x.index_select(0, kept) for x in pairs)
-        return c.view(2, n, B)
+            first = best.bitwise_and_(_LOW).bitwise_xor_(_LOW)  # the winner's place
+            cx = cx - dirs_x.index_select(0, first) * worst
+            cy = cy - dirs_y.index_select(0, first) * worst
+            moved = True
+        return torch.stack([cx, cy]) if moved else c
+
+    def _low(self, count: int, device: torch.device) -> Tensor:
+        """``[count]`` int64: ``2³² − 1 − k`` for place ``k`` (kept, grown as needed)."""
+        if self._order is None or self._order.numel() < count or self._order.device != device:
+            size = max(count, 2 * (0 if self._order is None else self._order.numel()))
+            self._order = torch.arange(size, device=device).neg_().add_(_LOW)
+        return self._order[:count]
 
     def limit_speed(
         self,
@@ -177,17 +177,6 @@ class BrakingLayer:
         toward = dot((heading * sign).unsqueeze(1), dirs)  # [n + S, n, B]: cos to each constraint
         allowed = torch.where(toward > 1e-6, caps / toward.clamp_min(1e-6), torch.inf).amin(0)
         return sign * torch.minimum(speed.abs(), allowed)
-
-    def _pair_tables(self, shape: torch.Size, device: torch.device) -> tuple[Tensor, Tensor]:
-        """For each place ``s·n·B + i·B + b`` of an ``[S, n, B]`` table: its robot ``i·B + b``
-        and its column ``s·B + b`` of :attr:`WallTable.params` (kept per shape)."""
-        if self._pairs is None or self._pairs[0] != (shape, device):
-            S, n, B = shape
-            s, i, b = torch.meshgrid(
-                *(torch.arange(k, device=device) for k in shape), indexing="ij"
-            )
-            self._pairs = ((shape, device), (i * B + b).flatten(), (s * B + b).flatten())
-        return self._pairs[1], self._pairs[2]
 
     def reach(self, speed: Tensor) -> Tensor:
         """``[n, B]`` the centre distance (m) beyond which no wall segment caps a command of

@@ -100,6 +100,7 @@ class WallTable:
         # What near() reuses: the points of the last distance() call, and the sub-envs whose
         # walls changed since (their buffered distances are to the old walls).
         self._near_points: Tensor | None = None
+        self._pairs: tuple | None = None  # near_pairs' tables, for one [S, n, B] shape
         self._near_stale = torch.ones(B, dtype=torch.bool, device=dev)
         self.update(torch.arange(B, device=dev), walls)
 
@@ -252,6 +253,20 @@ class WallTable:
             )
             near.index_copy_(2, envs, sub)
         return near
+
+    def near_pairs(self, p: Tensor, reach: Tensor) -> tuple[Tensor, Tensor]:
+        """The (segment, robot) pairs of :meth:`near` as a list, by segment, then robot:
+        ``(robot, column)``, robot ``i·B + b`` of the points ``[2, n, B]`` flattened and column
+        ``s·B + b`` of :attr:`params`."""
+        near = self.near(p, reach)
+        pair = near.view(-1).nonzero().squeeze(1)
+        if self._pairs is None or self._pairs[0] != near.shape:
+            s, i, b = torch.meshgrid(
+                *(torch.arange(k, device=near.device) for k in near.shape), indexing="ij"
+            )
+            B = near.shape[2]
+            self._pairs = (near.shape, (i * B + b).flatten(), (s * B + b).flatten())
+        return self._pairs[1].index_select(0, pair), self._pairs[2].index_select(0, pair)
 
     def _near_fresh(
         self, p: Tensor, reach: Tensor, slack: float, envs: Tensor | None = None

@@ -282,16 +282,3 @@ def test_unicycles_with_the_layer_stop_short_of_walls_and_each_other():
             count += int(sim._wall_hit.sum() + sim._robot_hit.sum())
         hits[safety] = count
     assert hits["brake"] == 0 and hits["none"] > 100, hits
-
-
-@pytest.mark.parametrize("prune_above", [0, 10**9])
-def test_dropping_pairs_between_rounds_changes_no_bit(monkeypatch, prune_above):
-    """The pairs that can no longer bind, dropped between rounds from every list (0) or from
-    none (a list stepped through whole): the reference's commands either way."""
-    monkeypatch.setattr(envs.braking, "_PRUNE_ABOVE", prune_above)
-    gen = torch.Generator().manual_seed(9)
-    for n, num_envs in ((3, 4), (5, 64), (9, 16)):
-        sim = _sim(num_envs, n, seed=n)
-        layer, ref = sim._brake, _ReferenceLayer(sim._brake)
-        for command, p, v in _states(sim, gen, 6):
-            assert torch.equal(layer(command, p, v, sim._walls), ref(command, p, v, sim._walls))
