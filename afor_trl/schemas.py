@@ -194,6 +194,7 @@ class CorridorConfig:
     rooms: list[int] | None = None
     room_width: list[float] | None = None
     room_length: list[float] | None = None
+    goal_room: list[float] | None = None
     path: str | None = None  # name=file: a YAML/JSON corridor file (afor_trl.files)
 
     def __post_init__(self) -> None:

@@ -110,6 +110,10 @@ class RandomCorridorConfig:
       narrow, placed at random where the three fit inside the corridor (centred where they do
       not). Doors follow ``difficulty``; rooms do not. Other narrow parts may cut a room.
       ``room_width`` must start above the top of ``narrow_width``.
+    - ``goal_room``: how far the world reaches past the goal line (m), drawn per corridor (at
+      least the team's depth + 0.1 m): the reference layout's wall 0.5 m behind the goals by
+      default. A wider draw leaves open floor behind them, so that a policy stops at its goal
+      rather than at the wall (where the braking layer in training stops it).
     """
 
     length: tuple[float, float] = (2.5, 5.0)
@@ -131,6 +135,7 @@ class RandomCorridorConfig:
     rooms: tuple[int, int] = (0, 0)
     room_width: tuple[float, float] = (2.0, 3.0)
     room_length: tuple[float, float] = (0.8, 1.5)
+    goal_room: tuple[float, float] = (REF_GAP, REF_GAP)
 
     def __post_init__(self) -> None:
         for name in (
@@ -144,6 +149,7 @@ class RandomCorridorConfig:
             "turn_radius",
             "room_width",
             "room_length",
+            "goal_room",
         ):
             value = getattr(self, name)
             if not isinstance(value, list | tuple) or len(value) != 2:
@@ -652,19 +658,25 @@ REDRAWN_AT_RESET = {"random"}
 
 
 def layout(
-    centreline: Tensor, widths: Tensor, after: Tensor, team: TeamExtent
+    centreline: Tensor,
+    widths: Tensor,
+    after: Tensor,
+    team: TeamExtent,
+    room: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """World box, start and goal centres for corridors entering and leaving along +y.
 
     Returns ``(world [B, 4], start [B, 2], goal [B, 2])``. The reference layout (4 m wide,
-    start 0.5 m before the entry, goal at y = 2) holds for teams up to the reference size;
-    larger teams push the start back, the goal forward and the side walls out.
+    start 0.5 m before the entry, goal at y = 2, the world's edge 0.5 m behind it) holds for
+    teams up to the reference size; larger teams push the start back, the goal forward and the
+    side walls out. ``room`` ``[B]``: the world's reach past the goal line instead of 0.5 m.
     """
     entry, exit_ = centreline[:, 0], centreline[:, -1]
     start_y = entry[:, 1] - max(REF_GAP, team.front)
     goal_y = exit_[:, 1] + torch.clamp(after, min=team.back + 0.3)
     y_min = start_y - max(REF_GAP, team.back + 0.1)
-    y_max = goal_y + max(REF_GAP, team.front + 0.1)
+    behind = max(REF_GAP, team.front + 0.1)
+    y_max = goal_y + (behind if room is None else room.clamp(min=team.front + 0.1))
     reach = (centreline[..., 0].abs() + 0.5 * widths).max(dim=-1).values + 0.3
     half = torch.clamp(reach, min=max(REF_HALF_WIDTH, team.half_width + 0.5))
     world = torch.stack([-half, half, y_min, y_max], -1)
@@ -691,7 +703,11 @@ def build(
     c, w, after = CORRIDORS[name](
         n, generator, device, formation=formation, params=params, team=team
     )
-    world, start, goal = layout(c, w, after, team)
+    room = None
+    if name == "random" and params is not None and params.goal_room != (REF_GAP, REF_GAP):
+        lo, hi = params.goal_room  # drawn after the corridor's draws: the defaults draw none
+        room = lo + (hi - lo) * torch.rand(n, generator=generator, device=device)
+    world, start, goal = layout(c, w, after, team, room)
     return Corridor.from_centreline(c, w, world), start, goal
 
 

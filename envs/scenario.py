@@ -41,6 +41,12 @@ from envs.options import SAFETY_LAYERS, ScenarioConfig, check_keys
 from envs.rewards import REWARD_TERMS, RewardConfig
 from envs.walls import WallTable
 
+# observation() interleaves its feature planes by one permuting copy below this many values
+# and by one stack from it: about where a permuting copy of [F, n, B] leaves the cache (on a
+# 2-core AMD EPYC VM: the copy is faster at 800 sub-envs of 5 robots, 11 features, the stack
+# 1.6x faster at 1,024 and 2.5x at 4,096).
+_STACK_FROM = 3 << 14
+
 __all__ = [
     "FEATURES",
     "FEATURE_SETS",
@@ -211,7 +217,6 @@ class CorridorFormationSim:
         self._pair_w = rewards.pair_weights(pair_mask, B, dev)
         self._weights = {k: w for k, w in cfg.reward.weights().items() if w}
         self._features = tuple(FEATURE_REGISTRY[f].compute for f in cfg.features)
-        self._obs_work: tuple[Tensor, Tensor] | None = None  # observation()'s buffers
         self.obs_dim = sum(feature_size(f, cfg.n_rays) for f in cfg.features)
 
     # ---------------------------------------------------------------------------------------
@@ -734,17 +739,11 @@ class CorridorFormationSim:
         concatenated in ``cfg.features`` order."""
         blocks = [compute(self) for compute in self._features]  # [k, n, B] each
         F = sum(block.shape[0] for block in blocks)
-        # [F, n, B] -> [F, B, n] -> a 2-D transpose [F, B·n] -> [B·n, F]: torch's blocked
-        # 2-D transpose makes this about 2x one 3-D permuting copy (the same values). The two
-        # intermediates live in buffers reused between steps; only the result is new.
-        work = self._obs_work
-        if work is None or work[0].shape != (F, self.n, self.num_envs):
-            planes = blocks[0].new_empty((F, self.n, self.num_envs))
-            work = self._obs_work = (planes, planes.new_empty((F, self.num_envs, self.n)))
-        planes, swapped = work
-        torch.cat(blocks, 0, out=planes)
-        swapped.copy_(planes.transpose(1, 2))
-        return swapped.view(F, -1).t().contiguous().view(self.num_envs, self.n, F)
+        if F * self.n * self.num_envs < _STACK_FROM:
+            return torch.cat(blocks, 0).permute(2, 1, 0).contiguous()
+        # Beyond the cache, one interleaving stack of the [B, n] planes is about 2x a permuting
+        # copy of [F, n, B] (the same values).
+        return torch.stack([plane for b in blocks for plane in b.transpose(1, 2).unbind(0)], -1)
 
     def ray_distances(self) -> Tensor:
         """``[B, n, n_rays]`` range to the nearest wall along evenly spaced world-frame rays,

@@ -4,6 +4,7 @@ public size tables are the registry's, and an observation is its features in ord
 import pytest
 import torch
 
+import envs.scenario
 from envs import FEATURE_SETS, FEATURES, CorridorFormationSim
 from envs.batched import self_pair_offset
 from envs.features import (
@@ -64,6 +65,20 @@ def test_an_observation_is_its_features_in_order() -> None:
     torch.testing.assert_close(obs[..., 1 + N_RAYS : 3 + N_RAYS], sim.goal - sim.pos)
     blocked = torch.stack([sim.robot_collision, sim.wall_collision], -1).float()
     assert torch.equal(obs[..., -2:], blocked)
+
+
+@pytest.mark.parametrize("stack_from", [0, 1 << 40])
+def test_both_interleavings_give_the_features_in_order(monkeypatch, stack_from) -> None:
+    """observation() by one stack of the feature planes (0) and by one permuting copy (never
+    a stack): the features in order, a fresh tensor each call."""
+    monkeypatch.setattr(envs.scenario, "_STACK_FROM", stack_from)
+    names = ["goal_relative", "velocity", "rays", "wall_vector"]
+    sim = rolled_sim("narrowing", 4, names)
+    obs = sim.observation()
+    expected = torch.cat([FEATURE_REGISTRY[f].compute(sim) for f in names]).permute(2, 1, 0)
+    assert obs.is_contiguous() and torch.equal(obs, expected)
+    again = sim.observation()
+    assert torch.equal(again, obs) and again.data_ptr() != obs.data_ptr()
 
 
 def test_obs_dim_sums_the_declared_sizes() -> None:

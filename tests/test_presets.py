@@ -333,9 +333,31 @@ def test_zigzag_fits_every_team(n: int, formation: str) -> None:
         (dict(rooms=(0, 4)), "rooms"),
         (dict(rooms=(1, 1), room_width=(1.0, 2.0)), "room_width"),
         (dict(room_length=(0.5, float("nan"))), "room_length"),
+        (dict(goal_room=(2.0, 1.0)), "goal_room"),
+        (dict(goal_room=(0.0, 1.0)), "goal_room"),
         (dict(turns=(0, 8), turn_angle=(100.0, 120.0)), "vertices"),
     ],
 )
 def test_out_of_range_values_name_the_key(params: dict, key: str) -> None:
     with pytest.raises(ValueError, match=f"^{key}"):
         RandomCorridorConfig(**params)
+
+
+def test_goal_room_widens_the_world_past_the_goal_only() -> None:
+    """goal_room moves the world's edge behind the goals, drawn per corridor, after the
+    corridor's own draws: the same corridors, starts and goals as the default, whose edge
+    stays 0.5 m behind the goals."""
+    team = TeamExtent(front=0.13, back=0.13, half_width=1.2)
+
+    def draw(**params):
+        gen = torch.Generator().manual_seed(3)
+        return presets.build("random", 64, team, gen, "cpu", params=RandomCorridorConfig(**params))
+
+    (base, base_start, base_goal), (wide, start, goal) = draw(), draw(goal_room=(1.0, 2.0))
+    assert torch.equal(base.centreline, wide.centreline) and torch.equal(base.widths, wide.widths)
+    assert torch.equal(base_start, start) and torch.equal(base_goal, goal)
+    torch.testing.assert_close(base.world[:, 3] - base_goal[:, 1], torch.full((64,), 0.5))
+    behind = wide.world[:, 3] - goal[:, 1]
+    assert bool(((behind >= 1.0 - 1e-6) & (behind <= 2.0 + 1e-6)).all())
+    assert float(behind.std()) > 0.1
+    torch.testing.assert_close(wide.world[:, :3], base.world[:, :3])

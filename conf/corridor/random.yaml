@@ -15,3 +15,4 @@ bend: 0.11  # bend amplitude, a fraction of the length (widths capped at 1.8 × 
 vertices: 25  # centreline vertices (steps are one vertex spacing long)
 difficulty: 1.0  # 0: no narrow parts .. 1: their drawn widths (train.curriculum moves it)
 open_curriculum: false  # true: below difficulty 1, open parts narrower than the team widen too
+goal_room: [0.5, 0.5]  # m, the world past the goal line (the reference layout's wall 0.5 m behind it)
