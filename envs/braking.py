@@ -34,8 +34,10 @@ from envs.walls import WallTable
 __all__ = ["BrakingLayer"]
 
 # Rounds of removing the most exceeded cap, one constraint per robot each; a command still
-# past a cap after them is stopped by the blocked-move dynamics (envs.dynamics).
-BRAKING_ROUNDS = 4
+# past a cap after them is stopped by the blocked-move dynamics (envs.dynamics). Four rounds
+# left robots of a crowded team past a teammate's cap and let them collide where eight do
+# not (docs/design_notes.md); rounds stop as soon as no cap is exceeded.
+BRAKING_ROUNDS = 8
 # The low half of a constraint's rank key (BrakingLayer._rounds): 2³² − 1 less its place.
 _LOW = 0xFFFFFFFF
 
