@@ -34,10 +34,12 @@ from envs.walls import WallTable
 __all__ = ["BrakingLayer"]
 
 # Rounds of removing the most exceeded cap, one constraint per robot each; a command still
-# past a cap after them is stopped by the blocked-move dynamics (envs.dynamics). Four rounds
-# left robots of a crowded team past a teammate's cap and let them collide where eight do
-# not (docs/design_notes.md); rounds stop as soon as no cap is exceeded.
-BRAKING_ROUNDS = 8
+# past a cap after them is stopped by the blocked-move dynamics (envs.dynamics). Four or
+# eight rounds left robots of crowded teams past a teammate's cap, and they collided
+# (docs/design_notes.md); rounds stop as soon as no cap is exceeded. After the first
+# FULL_ROUNDS they run over the robots the last round moved only (few by then).
+BRAKING_ROUNDS = 32
+FULL_ROUNDS = 4
 # The low half of a constraint's rank key (BrakingLayer._rounds): 2³² − 1 less its place.
 _LOW = 0xFFFFFFFF
 
@@ -129,29 +131,33 @@ class BrakingLayer:
         dirs_x = torch.cat([team_ux.reshape(-1), wall_ux])  # by place
         dirs_y = torch.cat([team_uy.reshape(-1), wall_uy])
         low = self._low(n * N + robot.numel(), c.device)  # 2³² − 1 − place
-        team_low, wall_low = low[:N], low[n * N :]
+        team = (team_ux, team_uy, team_cap, low[:N])
+        walls = (robot, wall_ux, wall_uy, wall_cap, low[n * N :])
         cx, cy = c.unbind(0)
         moved = False
-        for _ in range(BRAKING_ROUNDS):
-            team = (team_ux * cx).add_(team_uy * cy).sub_(team_cap).clamp_(min=0)  # [n, N]
-            team_worst, j = team.max(dim=0)  # the first of equal maxima
-            best = team_worst.view(torch.int32).long().bitwise_left_shift_(32)
-            best.add_(j.mul_(-N).add_(team_low))
-            if robot.numel():
-                wall = (wall_ux * cx.index_select(0, robot)).add_(
-                    wall_uy * cy.index_select(0, robot)
-                )
-                wall = wall.sub_(wall_cap).clamp_(min=0)
-                key = wall.view(torch.int32).long().bitwise_left_shift_(32).add_(wall_low)
-                best.scatter_reduce_(0, robot, key, "amax")
+        for _ in range(FULL_ROUNDS):
+            best = _worst_keys(cx, cy, N, team, walls)
             worst = best.bitwise_right_shift(32).int().view(torch.float32)
             if not bool(worst.gt(0).any()):
-                break
+                return torch.stack([cx, cy]) if moved else c
             first = best.bitwise_and_(_LOW).bitwise_xor_(_LOW)  # the winner's place
             cx = cx - dirs_x.index_select(0, first) * worst
             cy = cy - dirs_y.index_select(0, first) * worst
             moved = True
-        return torch.stack([cx, cy]) if moved else c
+        # The later rounds over the robots the last round moved only, few by then, each with
+        # its constraints in one dense table in the definition's order.
+        rows = worst.gt(0).nonzero().squeeze(1)
+        ux, uy, cap = _table(rows, N, team, walls)
+        sx, sy = cx.index_select(0, rows), cy.index_select(0, rows)
+        for _ in range(BRAKING_ROUNDS - FULL_ROUNDS):
+            excess = (ux * sx).add_(uy * sy).sub_(cap).clamp_(min=0)  # [K, M]
+            worst, k = excess.max(dim=0)  # the first of equal maxima
+            if not bool(worst.gt(0).any()):
+                break
+            k = k.unsqueeze(0)
+            sx = sx - ux.gather(0, k).squeeze(0) * worst
+            sy = sy - uy.gather(0, k).squeeze(0) * worst
+        return torch.stack([cx.index_copy(0, rows, sx), cy.index_copy(0, rows, sy)])
 
     def _low(self, count: int, device: torch.device) -> Tensor:
         """``[count]`` int64: ``2³² − 1 − k`` for place ``k`` (kept, grown as needed)."""
@@ -229,3 +235,58 @@ class BrakingLayer:
         wall_cap = torch.minimum(wall_gap.mul(2 * a).sqrt_(), wall_gap / dt)
         dirs = torch.cat([u, wall.div_(wall_d)], dim=1)  # [2, n + S, n, B]
         return dirs, torch.cat([cap, wall_cap])
+
+
+def _worst_keys(
+    cx: Tensor,
+    cy: Tensor,
+    N: int,
+    team: tuple[Tensor, Tensor, Tensor, Tensor],
+    walls: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
+) -> Tensor:
+    """Each robot's worst constraint for the commands ``(cx, cy)`` ``[M]`` of
+    :meth:`BrakingLayer._rounds`: its largest rank key, from its teammates ``(u_x, u_y, cap,
+    low)`` (``[n, M]`` and the robots' ``low`` ``[M]``) and its wall ``pairs (robot, u_x, u_y,
+    cap, low)`` (``robot`` indexing ``cx``); ``N`` is the stride of teammates' places."""
+    team_ux, team_uy, team_cap, team_low = team
+    robot, wall_ux, wall_uy, wall_cap, wall_low = walls
+    excess = (team_ux * cx).add_(team_uy * cy).sub_(team_cap).clamp_(min=0)  # [n, M]
+    team_worst, j = excess.max(dim=0)  # the first of equal maxima
+    best = team_worst.view(torch.int32).long().bitwise_left_shift_(32)
+    best.add_(j.mul_(-N).add_(team_low))
+    if robot.numel():
+        wall = (wall_ux * cx.index_select(0, robot)).add_(wall_uy * cy.index_select(0, robot))
+        wall = wall.sub_(wall_cap).clamp_(min=0)
+        key = wall.view(torch.int32).long().bitwise_left_shift_(32).add_(wall_low)
+        best.scatter_reduce_(0, robot, key, "amax")
+    return best
+
+
+def _table(
+    rows: Tensor,
+    N: int,
+    team: tuple[Tensor, Tensor, Tensor, Tensor],
+    walls: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The constraints of the robots ``rows`` ``[M]`` (of ``N``) as dense ``[n + W, M]``
+    directions and caps: the teammates, then each robot's wall pairs by segment (the pairs'
+    order), padded with constraints that never bind (direction 0, cap 0)."""
+    team_ux, team_uy, team_cap, _ = team
+    robot, wall_ux, wall_uy, wall_cap, _ = walls
+    M = rows.numel()
+    slot = torch.full((N,), -1, dtype=torch.long, device=rows.device)
+    slot.index_copy_(0, rows, torch.arange(M, device=rows.device))
+    at = slot.index_select(0, robot)
+    keep = at.ge(0).nonzero().squeeze(1)
+    at, order = at.index_select(0, keep).sort(stable=True)  # by robot, then segment
+    keep = keep.index_select(0, order)
+    count = torch.bincount(at, minlength=M)
+    start = count.cumsum(0).sub_(count)
+    place = torch.arange(at.numel(), device=rows.device).sub_(start.index_select(0, at))
+    W = int(count.max()) if at.numel() else 0
+    tables = []
+    for t, w in ((team_ux, wall_ux), (team_uy, wall_uy), (team_cap, wall_cap)):
+        pad = t.new_zeros(W, M)
+        pad.index_put_((place, at), w.index_select(0, keep))
+        tables.append(torch.cat([t.index_select(1, rows), pad]))
+    return tables[0], tables[1], tables[2]

@@ -158,6 +158,24 @@ def test_layer_matches_the_reference_through_a_rollout():
         assert torch.equal(sims[0].vel, sims[1].vel), step
 
 
+@pytest.mark.parametrize("full", [1, 2])
+def test_the_later_rounds_over_the_moved_robots_only_change_nothing(monkeypatch, full):
+    """After FULL_ROUNDS the rounds run over the robots the last round moved only: wherever
+    that switch happens, the same bits as the definition, and some robots go through it."""
+    monkeypatch.setattr(envs.braking, "FULL_ROUNDS", full)
+    gen = torch.Generator().manual_seed(20 + full)
+    sim = _sim(32, 7, seed=full)
+    layer, ref = sim._brake, _ReferenceLayer(sim._brake)
+    calls = []
+    table = envs.braking._table
+    monkeypatch.setattr(
+        envs.braking, "_table", lambda rows, *a: calls.append(rows.numel()) or table(rows, *a)
+    )
+    for command, p, v in _states(sim, gen, 6):
+        assert torch.equal(layer(command, p, v, sim._walls), ref(command, p, v, sim._walls))
+    assert calls and 0 < max(calls) < 7 * 32
+
+
 def test_large_batches_match():
     gen = torch.Generator().manual_seed(3)
     sim = _sim(256, 5, seed=3)
